@@ -1,0 +1,42 @@
+# Set-up and entry points. `make demo` and `make test` each do the whole set-up on a
+# fresh Debian machine with Python 3.10+ and pip: a .venv, the project with its extras,
+# and the system library open3d needs (libusb-1.0-0).
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test bench sysdeps venv clean lint
+
+demo: $(STAMP)
+	$(VENV)/bin/handdb demo --out out/demo
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+bench: $(STAMP)
+	for b in bench/bench_*.py; do $(PY) $$b || exit 1; done
+
+sysdeps:
+	@if ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then :; \
+	elif [ "$$(id -u)" = "0" ]; then \
+		echo "installing libusb-1.0-0 (needed by open3d) with apt"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libusb-1.0-0 >/dev/null; \
+	else \
+		echo "open3d needs the system library libusb-1.0-0; run: sudo apt-get update && sudo apt-get install -y libusb-1.0-0"; \
+		exit 1; \
+	fi
+
+$(STAMP): pyproject.toml | sysdeps
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[dev,dask]'
+	touch $(STAMP)
+
+venv: $(STAMP)
+
+clean:
+	rm -rf $(VENV) out .pytest_cache

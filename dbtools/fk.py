@@ -1,0 +1,127 @@
+"""Forward kinematics of the hand model, vectorised over a batch of poses.
+
+``forward_kinematics(poses)`` maps poses (..., 27) to joint positions
+(..., 20, 3) in millimetres in the camera frame.  The kernel is compiled with
+numba (parallel over the batch); the first call pays the compilation.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from dbtools.handmodel import DEFAULT_MODEL, N_POINTS, N_POSE, HandModel
+
+# Angle indices per digit: flex1, abd1, flex2, abd2 (-1 = none), flex3.
+_DIGIT_DOF = np.array(
+    [[6, 7, 8, 9, 10]] + [[b, b + 1, b + 2, -1, b + 3] for b in (11, 15, 19, 23)], dtype=np.int64
+)
+
+
+@nb.njit(cache=True, fastmath=False)
+def rotvec_to_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
+    """Rodrigues' formula: rotation vector (radians) -> 3x3 rotation matrix."""
+    th = np.sqrt(rx * rx + ry * ry + rz * rz)
+    out = np.eye(3)
+    if th < 1e-12:
+        # first order: I + [r]x
+        out[0, 1] = -rz
+        out[0, 2] = ry
+        out[1, 0] = rz
+        out[1, 2] = -rx
+        out[2, 0] = -ry
+        out[2, 1] = rx
+        return out
+    kx, ky, kz = rx / th, ry / th, rz / th
+    c, s = np.cos(th), np.sin(th)
+    v = 1.0 - c
+    out[0, 0] = c + kx * kx * v
+    out[0, 1] = kx * ky * v - kz * s
+    out[0, 2] = kx * kz * v + ky * s
+    out[1, 0] = ky * kx * v + kz * s
+    out[1, 1] = c + ky * ky * v
+    out[1, 2] = ky * kz * v - kx * s
+    out[2, 0] = kz * kx * v - ky * s
+    out[2, 1] = kz * ky * v + kx * s
+    out[2, 2] = c + kz * kz * v
+    return out
+
+
+@nb.njit(cache=True, inline="always")
+def _rz_rx(a: float, f: float) -> np.ndarray:
+    """Rz(a) @ Rx(f)."""
+    ca, sa = np.cos(a), np.sin(a)
+    cf, sf = np.cos(f), np.sin(f)
+    m = np.empty((3, 3))
+    m[0, 0] = ca
+    m[0, 1] = -sa * cf
+    m[0, 2] = sa * sf
+    m[1, 0] = sa
+    m[1, 1] = ca * cf
+    m[1, 2] = -ca * sf
+    m[2, 0] = 0.0
+    m[2, 1] = sf
+    m[2, 2] = cf
+    return m
+
+
+@nb.njit(cache=True)
+def _fk_one(pose, lengths, bases, base_rot, abd_sign, dof, out):
+    rw = rotvec_to_matrix(pose[0], pose[1], pose[2])
+    t = pose[3:6]
+    for k in range(5):
+        p = rw @ bases[k] + t
+        out[4 * k] = p
+        r = rw @ base_rot[k]
+        for seg in range(3):
+            if seg == 0:
+                a = abd_sign[k] * pose[dof[k, 1]]
+                f = pose[dof[k, 0]]
+            elif seg == 1:
+                a = abd_sign[k] * pose[dof[k, 3]] if dof[k, 3] >= 0 else 0.0
+                f = pose[dof[k, 2]]
+            else:
+                a = 0.0
+                f = pose[dof[k, 4]]
+            r = r @ _rz_rx(a, f)
+            ln = lengths[k, seg]
+            p = p + ln * r[:, 1]
+            out[4 * k + seg + 1] = p
+
+
+@nb.njit(cache=True, parallel=True)
+def _fk_batch(poses, lengths, bases, base_rot, abd_sign, dof, out):
+    for i in nb.prange(poses.shape[0]):
+        _fk_one(poses[i], lengths, bases, base_rot, abd_sign, dof, out[i])
+
+
+def forward_kinematics(poses: np.ndarray, model: HandModel = DEFAULT_MODEL) -> np.ndarray:
+    """Joint and fingertip positions of poses.
+
+    Parameters
+    ----------
+    poses : array (..., 27)
+        Wrist rotation vector (rad), wrist translation (mm), 21 joint angles (rad).
+    model : HandModel
+
+    Returns
+    -------
+    array (..., 20, 3), float64, millimetres, in the order of ``POINT_NAMES``.
+    """
+    p = np.asarray(poses, dtype=np.float64)
+    if p.shape[-1] != N_POSE:
+        raise ValueError(f"poses must have last dimension {N_POSE}, got shape {p.shape}")
+    lead = p.shape[:-1]
+    flat = np.ascontiguousarray(p.reshape(-1, N_POSE))
+    out = np.empty((flat.shape[0], N_POINTS, 3))
+    _fk_batch(flat, model.lengths, model.bases, model.base_rot, model.abd_sign, _DIGIT_DOF, out)
+    return out.reshape(lead + (N_POINTS, 3))
+
+
+def wrist_matrix(pose: np.ndarray) -> np.ndarray:
+    """4x4 hand-frame -> camera transform (mm) of one pose (27,)."""
+    p = np.asarray(pose, dtype=np.float64)
+    m = np.eye(4)
+    m[:3, :3] = rotvec_to_matrix(p[0], p[1], p[2])
+    m[:3, 3] = p[3:6]
+    return m

@@ -1,0 +1,5 @@
+import sys
+
+from handdb.cli import main
+
+sys.exit(main())

@@ -1,0 +1,97 @@
+"""The recognizer interface every method implements, and the registry of method names.
+
+A recognizer is fitted on a database (``dbtools.database.Database``) and then
+predicts, for each query sample, a label (classification) and/or a pose
+(regression).  A frame the method cannot handle (no hand, boundary too short,
+too few keypoints, ...) gives a ``Prediction`` with ``error`` set: the harness
+counts those and the run goes on.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+
+@dataclass
+class Prediction:
+    """One query's answer. ``error`` is a one-line reason when the frame failed."""
+
+    label: str | None = None
+    pose: np.ndarray | None = None  # (27,) pose of the answer, for regression
+    neighbours: list = field(default_factory=list)  # database ids, best first
+    distances: list = field(default_factory=list)  # matching dissimilarities
+    error: str | None = None
+
+
+class FrameError(Exception):
+    """Raised inside a recognizer for one bad frame; turned into ``Prediction(error=...)``."""
+
+
+class Recognizer(ABC):
+    """Fit on a database, predict on samples."""
+
+    #: the method name used on the command line and in results.json
+    name: str = ""
+    #: tasks this method supports: "classify", "regress"
+    tasks: tuple[str, ...] = ("classify",)
+
+    @abstractmethod
+    def fit(self, db) -> "Recognizer":
+        """Learn from a database (``dbtools.database.Database``); returns self."""
+
+    @abstractmethod
+    def predict_one(self, sample) -> Prediction:
+        """Answer one query sample; raise FrameError for a frame it cannot handle."""
+
+    def predict(self, samples: Sequence) -> list[Prediction]:
+        out = []
+        for s in samples:
+            try:
+                out.append(self.predict_one(s))
+            except FrameError as e:
+                out.append(Prediction(error=str(e)))
+        return out
+
+    def params(self) -> dict:
+        """The parameters that made this recognizer, for results.json."""
+        return {}
+
+
+_REGISTRY: dict[str, Callable[..., Recognizer]] = {}
+# modules that register methods when imported; absent ones are skipped
+_PROVIDERS = ("recognizers.sig.methods", "recognizers.src.methods", "recognizers.baselines")
+
+
+def register_method(name: str, factory: Callable[..., Recognizer]) -> None:
+    """Make ``factory(**options)`` available as method ``name``."""
+    if name in _REGISTRY:
+        raise ValueError(f"method {name!r} registered twice")
+    _REGISTRY[name] = factory
+
+
+def _load_providers() -> None:
+    import importlib
+
+    for mod in _PROVIDERS:
+        try:
+            importlib.import_module(mod)
+        except ModuleNotFoundError as e:
+            if e.name != mod and not mod.startswith(str(e.name) + "."):
+                raise
+
+
+def method_names() -> list[str]:
+    _load_providers()
+    return sorted(_REGISTRY)
+
+
+def make_method(name: str, **options) -> Recognizer:
+    """A fresh recognizer for a method name; ValueError names the known ones."""
+    _load_providers()
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown method {name!r}; known: {', '.join(sorted(_REGISTRY))}")
+    return _REGISTRY[name](**options)
