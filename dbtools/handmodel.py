@@ -93,13 +93,13 @@ _BONES = {
 }
 # Carpometacarpal base of each finger's metacarpal (x, y, z in mm) and the
 # metacarpal's fan angle away from +y towards +x (degrees).
-_FINGER_CMC = {"index": (10.0, 12.0), "middle": (0.0, 12.0), "ring": (-10.0, 10.0), "little": (-19.0, 8.0)}
-_FINGER_FAN_DEG = {"index": 6.0, "middle": 0.0, "ring": -6.0, "little": -12.0}
+_FINGER_CMC = {"index": (22.0, 12.0), "middle": (4.0, 12.0), "ring": (-12.0, 10.0), "little": (-26.0, 8.0)}
+_FINGER_FAN_DEG = {"index": 4.0, "middle": 0.0, "ring": -5.0, "little": -10.0}
 # Abduction sign: +1 rotates about +z (towards -x, the little-finger side).
 _ABD_SIGN = {"thumb": -1.0, "index": -1.0, "middle": 1.0, "ring": 1.0, "little": 1.0}
 # Thumb: TM joint position and rest orientation (direction 40 deg from +y to +x,
 # rolled about its own axis so that flexion curls it across the palm).
-_THUMB_TM = (20.0, 18.0, 0.0)
+_THUMB_TM = (26.0, 16.0, 0.0)
 _THUMB_DIR_DEG = 40.0
 _THUMB_ROLL_DEG = -60.0
 
@@ -112,7 +112,7 @@ _RADII = {
     "little": ((8.2, 7.4), (7.4, 6.8), (6.8, 6.2)),
 }
 PALM_HALF_THICKNESS = 14.0
-FOREARM_RADII = (27.0, 36.0)
+FOREARM_RADII = (24.0, 33.0)
 FOREARM_LENGTH = 260.0
 
 
@@ -144,17 +144,17 @@ class HandModel:
 
     scale: float = 1.0
     #: (5, 3) segment lengths per digit in mm: base->mid1, mid1->mid2, mid2->tip.
-    lengths: np.ndarray = field(init=False, repr=False)
+    lengths: np.ndarray = field(init=False, repr=False, compare=False)
     #: (5, 3) base joint (thumb TM, finger MCP) positions in the hand frame, mm.
-    bases: np.ndarray = field(init=False, repr=False)
+    bases: np.ndarray = field(init=False, repr=False, compare=False)
     #: (5, 3, 3) rest orientation of each digit's chain in the hand frame.
-    base_rot: np.ndarray = field(init=False, repr=False)
+    base_rot: np.ndarray = field(init=False, repr=False, compare=False)
     #: (5,) sign applied to abduction angles.
-    abd_sign: np.ndarray = field(init=False, repr=False)
+    abd_sign: np.ndarray = field(init=False, repr=False, compare=False)
     #: (5, 3, 2) capsule radii per segment (base, tip), mm.
-    radii: np.ndarray = field(init=False, repr=False)
+    radii: np.ndarray = field(init=False, repr=False, compare=False)
     #: (4, 3) finger CMC points (metacarpal bases), mm; used for the palm.
-    cmc: np.ndarray = field(init=False, repr=False)
+    cmc: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not (0.3 <= float(self.scale) <= 3.0):
@@ -188,11 +188,14 @@ class HandModel:
     def palm_points(self) -> np.ndarray:
         """(N, 3) points in the hand frame whose convex hull (thickened) is the palm."""
         s = float(self.scale)
-        wrist_line = np.array([[22.0, 0.0, 0.0], [-24.0, 0.0, 0.0]]) * s
+        wrist_line = np.array([[26.0, 0.0, 0.0], [-28.0, 0.0, 0.0]]) * s
         mcps = self.bases[1:].copy()
         mcps[:, 1] -= 4.0 * s  # keep the palm just short of the MCP joint centres
+        # the palm's edges reach the outer sides of the index and little fingers
+        sides = mcps[[0, 3]] + np.array([[self.radii[1, 0, 0] * 0.8, -6.0 * s, 0.0],
+                                         [-self.radii[4, 0, 0] * 0.8, -6.0 * s, 0.0]])
         thumb_web = (self.bases[0] + 0.55 * self.lengths[0, 0] * self.base_rot[0][:, 1])[None]
-        return np.vstack([wrist_line, mcps, thumb_web, self.cmc])
+        return np.vstack([wrist_line, mcps, sides, thumb_web, self.cmc])
 
 
 #: The default model (adult hand, scale 1).

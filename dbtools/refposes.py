@@ -27,7 +27,7 @@ _F = {
 # thumb shapes: (TM flex, TM abd, MCP flex, MCP abd, IP flex), degrees
 _T = {
     "ext": (0, 0, 0, 0, 0),
-    "out": (-15, 50, 0, 0, 0),
+    "out": (-10, 30, 0, 0, 0),
     "side": (15, -5, 10, 0, 5),
     "across": (50, 20, 45, 0, 40),
     "in": (45, 5, 30, 0, 35),

@@ -1,0 +1,72 @@
+"""Benchmark the foundation: FK throughput (poses/s) and the simulated camera's rendering rate.
+
+Run: .venv/bin/python bench/bench_foundation.py [--quick]
+Goal (issue 2): at least 60 frames/s of 640x480 depth + color on one core.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import numpy as np  # noqa: E402
+
+from _common import write_result  # noqa: E402
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import numba
+
+    from capture.sim_motion import session_motion
+    from capture.sim_render import SimRenderer
+    from dbtools.fk import forward_kinematics
+    from dbtools.handmodel import ANGLE_LOWER, ANGLE_UPPER, N_WRIST
+
+    rng = np.random.default_rng(0)
+    n = 100_000 if args.quick else 1_000_000
+    poses = np.zeros((n, 27))
+    poses[:, N_WRIST:] = rng.uniform(ANGLE_LOWER, ANGLE_UPPER, (n, 21))
+    poses[:, :3] = rng.normal(0, 1, (n, 3))
+    forward_kinematics(poses[:10])
+    res = {}
+    for threads in sorted({1, numba.config.NUMBA_NUM_THREADS}):
+        numba.set_num_threads(threads)
+        t = time.perf_counter()
+        forward_kinematics(poses)
+        dt = time.perf_counter() - t
+        res[f"fk_poses_per_s_{threads}_threads"] = n / dt
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+
+    motion = session_motion(20.0, seed=3)
+    frames = 120 if args.quick else 600
+    ts = np.linspace(0, motion.duration_ns, frames).astype(np.int64)
+    samples = [motion.at(t) for t in ts]
+    for noise in (True, False):
+        from capture.sim_render import SensorNoise
+
+        r = SimRenderer(seed=1, noise=SensorNoise() if noise else None, nthreads=1)
+        r.render(samples[0][0], samples[0][2])
+        t = time.perf_counter()
+        for pose, _, fd in samples:
+            r.render(pose, fd)
+        dt = time.perf_counter() - t
+        res[f"render_fps_640x480_one_core_noise_{'on' if noise else 'off'}"] = frames / dt
+    res["goal_render_fps"] = 60
+    for k, v in res.items():
+        print(f"{k:45s} {v:12.1f}" if isinstance(v, float) else f"{k:45s} {v}")
+    print("wrote", write_result("foundation", res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

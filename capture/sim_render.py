@@ -1,0 +1,194 @@
+"""The simulated RGB-D camera: a rendered hand and forearm in front of a cluttered scene.
+
+``SimRenderer(intrinsics).render(pose)`` returns registered depth (uint16 mm,
+0 = no reading), color (uint8 BGR) and a per-pixel part mask.  The hand is ray
+cast with open3d's ``RaycastingScene`` over the capsule meshes of
+``capture.sim_mesh``, only inside the hand's projected bounding box; the
+static background (a slanted wall and boxes, textured) is precomputed once.
+Sensor effects (depth noise growing with z^2, dropout at depth edges,
+millimetre quantisation) come from ``SensorNoise``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from capture.sim_mesh import PART_INDEX, PART_NAMES, hand_meshes
+from dbtools.camera import Intrinsics
+from dbtools.handmodel import DEFAULT_MODEL, HandModel
+
+__all__ = ["PART_NAMES", "SensorNoise", "SimFrame", "SimRenderer"]
+
+_SKIN_BGR = np.array([120.0, 150.0, 205.0])  # light skin tone, BGR
+_FOREARM_BGR = np.array([110.0, 140.0, 195.0])
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """Depth sensor effects.  ``sigma_mm_at_1m``: noise std at 1 m, growing with z^2;
+    ``edge_dropout``: probability that a pixel on a depth edge (> 25 mm jump) reads 0."""
+
+    sigma_mm_at_1m: float = 1.5
+    edge_dropout: float = 0.3
+    enabled: bool = True
+
+
+@dataclass
+class SimFrame:
+    """One rendered frame; all arrays are (H, W[, 3]) and registered."""
+
+    depth: np.ndarray  # uint16 mm, 0 = no reading
+    color: np.ndarray  # uint8 BGR
+    parts: np.ndarray  # uint8 index into PART_NAMES
+    roi: tuple[int, int, int, int]  # (u0, v0, u1, v1) where the hand was ray cast
+
+
+def _background(intr: Intrinsics, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """A static scene: slanted wall at ~1.8-2.4 m with boxes and shelves, textured. (depth mm float32, BGR)."""
+    h, w = intr.height, intr.width
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    depth = 2100.0 + 300.0 * (u / w - 0.5) - 120.0 * (v / h - 0.5)
+    color = np.empty((h, w, 3), np.float32)
+    base = rng.uniform(60, 200, 3)
+    color[:] = base
+    # wall texture: low-frequency blotches plus fine grain
+    coarse = rng.normal(0, 1, (h // 16 + 2, w // 16 + 2, 3)).astype(np.float32)
+    import cv2
+
+    color += 25 * cv2.resize(coarse, (w, h), interpolation=cv2.INTER_CUBIC)
+    for _ in range(14):  # boxes, books, a desk edge: closer rectangles with their own colour
+        bw, bh = rng.integers(w // 12, w // 3), rng.integers(h // 12, h // 3)
+        x0, y0 = rng.integers(0, w - bw), rng.integers(0, h - bh)
+        d = rng.uniform(1000, 2000)
+        sl = (slice(y0, y0 + bh), slice(x0, x0 + bw))
+        closer = depth[sl] > d
+        depth[sl] = np.where(closer, d, depth[sl])
+        c = rng.uniform(20, 235, 3)
+        stripes = (np.arange(bw)[None, :] // rng.integers(3, 12)) % 2 if rng.random() < 0.4 else 0
+        patch = np.broadcast_to(c, (bh, bw, 3)) * (1 - 0.25 * np.asarray(stripes)[..., None])
+        color[sl] = np.where(closer[..., None], patch, color[sl])
+    color += rng.normal(0, 6, color.shape).astype(np.float32)
+    return depth.astype(np.float32), np.clip(color, 0, 255).astype(np.uint8)
+
+
+class SimRenderer:
+    """Render poses of the hand model into registered depth + color + part masks.
+
+    Parameters
+    ----------
+    intrinsics : Intrinsics
+        Camera of both streams (default 640 x 480).
+    model : HandModel
+    seed : int
+        Seeds the background scene and the sensor noise.
+    noise : SensorNoise or None
+        None (or ``enabled=False``) gives exact depth, rounded to mm.
+    nthreads : int
+        Threads for the ray caster (1 = one core; 0 = all).
+    """
+
+    def __init__(self, intrinsics: Intrinsics | None = None, model: HandModel = DEFAULT_MODEL,
+                 seed: int = 0, noise: SensorNoise | None = SensorNoise(), nthreads: int = 1) -> None:
+        self.intrinsics = intrinsics or Intrinsics.default(640, 480)
+        self.model = model
+        self.noise = noise if (noise is not None and noise.enabled) else None
+        self.nthreads = nthreads
+        self._rng = np.random.default_rng(seed)
+        intr = self.intrinsics
+        self._bg_depth, self._bg_color = _background(intr, np.random.default_rng(seed + 7919))
+        v, u = np.mgrid[0 : intr.height, 0 : intr.width].astype(np.float32)
+        # ray directions with d_z = 1 through pixel centres, so t_hit is planar depth
+        self._rays = np.zeros((intr.height, intr.width, 6), np.float32)
+        self._rays[..., 3] = (u - intr.cx) / intr.fx
+        self._rays[..., 4] = (v - intr.cy) / intr.fy
+        self._rays[..., 5] = 1.0
+        self._inv_norm = 1.0 / np.linalg.norm(self._rays[..., 3:6], axis=-1)
+        # a bank of unit noise fields, cheaper than fresh normals every frame
+        n_bank = 6
+        self._noise_bank = self._rng.standard_normal((n_bank, intr.height, intr.width)).astype(np.float32)
+        self._drop_bank = self._rng.random((n_bank, intr.height, intr.width)).astype(np.float32)
+        self._bg_noisy: list[np.ndarray | None] = [None] * n_bank
+
+    def _roi(self, meshes: dict) -> tuple[int, int, int, int] | None:
+        intr = self.intrinsics
+        v = np.concatenate([m[0] for m in meshes.values()])
+        v = v[v[:, 2] > 1.0]
+        if len(v) == 0:
+            return None
+        uv = intr.project(v)
+        u0, v0 = np.floor(uv.min(0)).astype(int) - 2
+        u1, v1 = np.ceil(uv.max(0)).astype(int) + 3
+        u0, v0 = max(u0, 0), max(v0, 0)
+        u1, v1 = min(u1, intr.width), min(v1, intr.height)
+        if u1 <= u0 or v1 <= v0:
+            return None
+        return int(u0), int(v0), int(u1), int(v1)
+
+    def render(self, pose: np.ndarray, forearm_dir: np.ndarray | None = None) -> SimFrame:
+        """Render one pose (27,) (wrist rotation vector, translation mm, 21 angles)."""
+        intr = self.intrinsics
+        meshes = hand_meshes(np.asarray(pose, float), self.model, forearm_dir)
+        depth = self._bg_depth.copy()
+        color = self._bg_color.copy()
+        parts = np.zeros((intr.height, intr.width), np.uint8)
+        roi = self._roi(meshes)
+        if roi is not None:
+            u0, v0, u1, v1 = roi
+            scene = o3d.t.geometry.RaycastingScene()
+            gid_part = []
+            for name, (verts, tris) in meshes.items():
+                scene.add_triangles(o3d.core.Tensor(verts.astype(np.float32)), o3d.core.Tensor(tris))
+                gid_part.append(PART_INDEX[name])
+            rays = o3d.core.Tensor(np.ascontiguousarray(self._rays[v0:v1, u0:u1]))
+            hit = scene.cast_rays(rays, nthreads=self.nthreads)
+            t = hit["t_hit"].numpy()
+            gid = hit["geometry_ids"].numpy()
+            normals = hit["primitive_normals"].numpy()
+            sub_d = depth[v0:v1, u0:u1]
+            front = np.isfinite(t) & (t > 0) & (t < sub_d)
+            lut = np.zeros(len(gid_part) + 1, np.uint8)
+            lut[: len(gid_part)] = gid_part
+            gidx = np.where(front, gid.astype(np.int64), len(gid_part))
+            sub_parts = lut[np.minimum(gidx, len(gid_part))]
+            parts[v0:v1, u0:u1] = sub_parts
+            sub_d[front] = t[front]
+            # Lambert shading with a light near the camera
+            dirs = self._rays[v0:v1, u0:u1, 3:6]
+            cos = np.abs(np.einsum("ijk,ijk->ij", normals, dirs)) * self._inv_norm[v0:v1, u0:u1]
+            lum = (0.35 + 0.65 * cos)[..., None]
+            tone = np.where((sub_parts == PART_INDEX["forearm"])[..., None], _FOREARM_BGR, _SKIN_BGR)
+            sub_c = color[v0:v1, u0:u1]
+            sub_c[front] = np.clip(tone * lum, 0, 255).astype(np.uint8)[front]
+        depth_mm = self._apply_noise(depth, roi)
+        return SimFrame(depth=depth_mm, color=color, parts=parts, roi=roi or (0, 0, 0, 0))
+
+    def _noisy(self, depth: np.ndarray, k: int, sl: tuple[slice, slice]) -> np.ndarray:
+        """Noisy uint16 depth of ``depth`` (the region ``sl`` of the image) with bank entry k."""
+        assert self.noise is not None
+        z_m = depth * 1e-3
+        noisy = depth + self.noise.sigma_mm_at_1m * z_m * z_m * self._noise_bank[k][sl]
+        out = np.round(noisy).astype(np.uint16)
+        if self.noise.edge_dropout > 0:
+            # depth edges: a jump of more than 25 mm to the right or below
+            jump = np.zeros(depth.shape, bool)
+            jump[:, :-1] |= np.abs(np.diff(depth, axis=1)) > 25
+            jump[:-1, :] |= np.abs(np.diff(depth, axis=0)) > 25
+            out[jump & (self._drop_bank[k][sl] < self.noise.edge_dropout)] = 0
+        return out
+
+    def _apply_noise(self, depth: np.ndarray, roi) -> np.ndarray:
+        if self.noise is None:
+            return np.round(depth).astype(np.uint16)
+        k = int(self._rng.integers(len(self._noise_bank)))
+        if self._bg_noisy[k] is None:
+            full = (slice(None), slice(None))
+            self._bg_noisy[k] = self._noisy(self._bg_depth, k, full)
+        out = self._bg_noisy[k].copy()
+        if roi is not None:
+            u0, v0, u1, v1 = roi
+            sl = (slice(max(v0 - 1, 0), v1), slice(max(u0 - 1, 0), u1))
+            out[sl] = self._noisy(depth[sl], k, sl)
+        return out
