@@ -18,7 +18,6 @@ from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.JointState_pb2 import JointState
 from foxglove_schemas_protobuf.JointStates_pb2 import JointStates
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
-
 from mcap.decoder import DecoderFactory as McapDecoderFactory
 from mcap.well_known import MessageEncoding
 
@@ -127,7 +126,7 @@ def joint_states(names: Sequence[str], positions: Sequence[float], t_ns: int) ->
     """Joint angles (radians) with their names as a JointStates message."""
     if len(names) != len(positions):
         raise ValueError(f"{len(names)} joint names but {len(positions)} positions")
-    msg = JointStates(joints=[JointState(name=n, position=float(p)) for n, p in zip(names, positions)])
+    msg = JointStates(joints=[JointState(name=n, position=float(p)) for n, p in zip(names, positions, strict=True)])
     msg.timestamp.FromNanoseconds(int(t_ns))
     return msg
 

@@ -52,7 +52,7 @@ def test_round_trip_all_message_kinds(tmp_path):
                 "foxglove.JointStates"} <= names
         assert summary.statistics.message_count == 25
         got = {}
-        for schema, channel, message, decoded in reader.iter_decoded_messages():
+        for _schema, channel, message, decoded in reader.iter_decoded_messages():
             got.setdefault(channel.topic, []).append((message, decoded))
     for i, depth, color in frames:
         msg, dec = got[M.TOPIC_DEPTH][i]
