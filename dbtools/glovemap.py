@@ -95,7 +95,9 @@ _FLEX_PAIRS = (
     ("thumb_mcp_flex", "thumb_mcp"),
     ("thumb_ip_flex", "thumb_ip"),
 ) + tuple(
-    (f"{d}_{j}_flex", f"{d}_{j}") for d in ("index", "middle", "ring", "little") for j in ("mcp", "pip", "dip")
+    (f"{d}_{j}_flex", f"{d}_{j}")
+    for d in ("index", "middle", "ring", "little")
+    for j in ("mcp", "pip", "dip")
 )
 _FLEX_MODEL = np.array([_A[m] for m, _ in _FLEX_PAIRS])
 _FLEX_SENSOR = np.array([_S[s] for _, s in _FLEX_PAIRS])
@@ -150,7 +152,12 @@ def sensor22_to_model(
     out[..., _ABD["ring"]] = d_rm + m
     out[..., _ABD["little"]] = d_lr + d_rm + m
     extras = np.stack(
-        [fs * s[..., _S["palm_arch"]], fs * s[..., _S["wrist_pitch"]], ab * s[..., _S["wrist_yaw"]]], axis=-1
+        [
+            fs * s[..., _S["palm_arch"]],
+            fs * s[..., _S["wrist_pitch"]],
+            ab * s[..., _S["wrist_yaw"]],
+        ],
+        axis=-1,
     )
     return out, extras
 
@@ -168,7 +175,11 @@ def model_to_sensor22(
     """
     a = _check(angles21, N_ANGLES, "model angles")
     fs, ab = _sign(flexion_sign, "flexion_sign"), _sign(abduction_sign, "abduction_sign")
-    e = np.zeros(a.shape[:-1] + (N_EXTRAS,)) if extras is None else _check(extras, N_EXTRAS, "extras")
+    e = (
+        np.zeros(a.shape[:-1] + (N_EXTRAS,))
+        if extras is None
+        else _check(extras, N_EXTRAS, "extras")
+    )
     lead = np.broadcast_shapes(a.shape[:-1], e.shape[:-1])
     a, e = np.broadcast_to(a, lead + (N_ANGLES,)), np.broadcast_to(e, lead + (N_EXTRAS,))
     s = np.zeros(lead + (N_SENSORS,))
@@ -186,8 +197,12 @@ def model_to_sensor22(
     return s
 
 
-def sensor18_to_sensor22(angles18: np.ndarray, flexion_sign: float = -1, dip_ratio: float = DIP_RATIO,
-                         zero: np.ndarray | None = None) -> np.ndarray:
+def sensor18_to_sensor22(
+    angles18: np.ndarray,
+    flexion_sign: float = -1,
+    dip_ratio: float = DIP_RATIO,
+    zero: np.ndarray | None = None,
+) -> np.ndarray:
     """(..., 18) sensor angles -> (..., 22), the DIPs filled as ``dip_ratio`` x PIP (of the zeroed reading)."""
     s18 = _check(angles18, 18, "18-sensor angles")
     z = np.zeros(N_SENSORS) if zero is None else _check(zero, N_SENSORS, "zero")
@@ -199,17 +214,29 @@ def sensor18_to_sensor22(angles18: np.ndarray, flexion_sign: float = -1, dip_rat
     return s
 
 
-def sensor18_to_model(angles18: np.ndarray, flexion_sign: float = -1, abduction_sign: float = 1,
-                      zero: np.ndarray | None = None, dip_ratio: float = DIP_RATIO) -> tuple[np.ndarray, np.ndarray]:
+def sensor18_to_model(
+    angles18: np.ndarray,
+    flexion_sign: float = -1,
+    abduction_sign: float = 1,
+    zero: np.ndarray | None = None,
+    dip_ratio: float = DIP_RATIO,
+) -> tuple[np.ndarray, np.ndarray]:
     """As ``sensor22_to_model`` for an 18-sensor glove (no DIP sensors; DIP = ``dip_ratio`` x PIP)."""
     s = sensor18_to_sensor22(angles18, flexion_sign, dip_ratio, zero)
     return sensor22_to_model(s, flexion_sign, abduction_sign, zero)
 
 
-def model_to_sensor18(angles21: np.ndarray, extras: np.ndarray | None = None, flexion_sign: float = -1,
-                      abduction_sign: float = 1, zero: np.ndarray | None = None) -> np.ndarray:
+def model_to_sensor18(
+    angles21: np.ndarray,
+    extras: np.ndarray | None = None,
+    flexion_sign: float = -1,
+    abduction_sign: float = 1,
+    zero: np.ndarray | None = None,
+) -> np.ndarray:
     """Model angles -> (..., 18) sensor angles (the DIP flexions are not measured and are dropped)."""
-    return model_to_sensor22(angles21, extras, flexion_sign, abduction_sign, zero)[..., list(SENSOR18_IN_22)]
+    return model_to_sensor22(angles21, extras, flexion_sign, abduction_sign, zero)[
+        ..., list(SENSOR18_IN_22)
+    ]
 
 
 def clip_count(angles21: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -243,7 +270,10 @@ VIRTUALHAND22_NAMES = (
 
 
 def virtualhand22_to_model(
-    angles: np.ndarray, flexion_sign: float = -1, lateral_sign: float = 1, zero: np.ndarray | None = None
+    angles: np.ndarray,
+    flexion_sign: float = -1,
+    lateral_sign: float = 1,
+    zero: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Map the LIBRAS / VirtualHand 22-column layout onto the hand model.
 
@@ -273,7 +303,9 @@ def virtualhand22_to_model(
     return out, extras
 
 
-def virtualhand22_to_sensor22(angles: np.ndarray, flexion_sign: float = -1, lateral_sign: float = 1) -> np.ndarray:
+def virtualhand22_to_sensor22(
+    angles: np.ndarray, flexion_sign: float = -1, lateral_sign: float = 1
+) -> np.ndarray:
     """Re-express VirtualHand-layout angles in the standard 22-sensor order (spreads from lateral angles).
 
     The palm arch (absent) is 0.  Uses the same sign convention as the input.

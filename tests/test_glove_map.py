@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import shared_subdir
 
 from dbtools import glovemap as gm
 from dbtools.fk import forward_kinematics
 from dbtools.handmodel import ANGLE_DOF, N_ANGLES, N_POSE, N_WRIST, within_limits
-from conftest import shared_subdir
 
 
 def load_libras(folder) -> np.ndarray:
