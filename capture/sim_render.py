@@ -172,10 +172,14 @@ class SimRenderer:
         noisy = depth + self.noise.sigma_mm_at_1m * z_m * z_m * self._noise_bank[k][sl]
         out = np.round(noisy).astype(np.uint16)
         if self.noise.edge_dropout > 0:
-            # depth edges: a jump of more than 25 mm to the right or below
+            # depth edges: a jump of more than 25 mm to a 4-neighbour
             jump = np.zeros(depth.shape, bool)
-            jump[:, :-1] |= np.abs(np.diff(depth, axis=1)) > 25
-            jump[:-1, :] |= np.abs(np.diff(depth, axis=0)) > 25
+            jx = np.abs(np.diff(depth, axis=1)) > 25
+            jy = np.abs(np.diff(depth, axis=0)) > 25
+            jump[:, :-1] |= jx  # both pixels of a jump are unreliable
+            jump[:, 1:] |= jx
+            jump[:-1, :] |= jy
+            jump[1:, :] |= jy
             out[jump & (self._drop_bank[k][sl] < self.noise.edge_dropout)] = 0
         return out
 
