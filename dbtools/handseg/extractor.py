@@ -1,0 +1,304 @@
+"""Whole-frame hand extraction (Xu et al. section III): filter, detect, track, segment, map.
+
+``HandExtractor.extract(depth, color=None)`` runs, per frame:
+
+1. the 4 x 4 median filter of the depth (at the working resolution; the
+   paper's Kinect depth is 320 x 240, so 640 x 480 input is sampled down by 2);
+2. while a track exists, the Kalman prediction of the 3-D hand centre (eq. 3)
+   gives the seed; otherwise (first frame, or the track is lost) chamfer
+   detection (eqs. 1-2) gives several candidates, tried best first;
+3. region growing from the seed (eq. 4) and the wrist cut (edge and area priors);
+4. the centroid of the hand corrects the tracker;
+5. the mask is brought back to the input resolution and onto the color image.
+
+A frame without a usable hand raises ``HandSegError`` (a ``SegmentationError``,
+a ``ValueError``) with a one-line reason.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from dbtools.camera import Intrinsics
+from dbtools.handseg.chamfer import depth_edges, detect_candidates
+from dbtools.handseg.colormap import ColorCalibration, map_mask_to_color
+from dbtools.handseg.median import median_filter
+from dbtools.handseg.regiongrow import region_grow, wrist_cut
+from dbtools.handseg.templates import TemplateBank
+from dbtools.handseg.tracking import KalmanTracker3D
+from dbtools.silhouette import SegmentationError, border_contact
+
+__all__ = ["HandExtractor", "HandMask", "HandSegError"]
+
+
+class HandSegError(SegmentationError):
+    """No usable hand in this frame (no hand, hand on the border, bad color/depth pair)."""
+
+
+@dataclass
+class HandMask:
+    """The extracted hand of one frame.
+
+    Attributes
+    ----------
+    mask : (H, W) uint8 0/1 on the depth image.
+    color_mask : (Hc, Wc) uint8 0/1 on the color image, or None without color.
+    centre_px : (x, y) centroid of the mask, depth-image pixels.
+    centre_mm : (3,) the centroid back-projected with the mean hand depth (camera frame, mm).
+    depth_mm : mean depth of the hand, mm.
+    area_mm2 : the hand's area at its depth, mm^2.
+    detected : True when chamfer detection ran in this frame (False: tracked).
+    score : eq. (2) score of the chosen candidate (None when tracked).
+    timings_s : seconds per stage (median, detect, track, segment, map).
+    """
+
+    mask: np.ndarray
+    color_mask: np.ndarray | None
+    centre_px: tuple[float, float]
+    centre_mm: np.ndarray
+    depth_mm: float
+    area_mm2: float
+    detected: bool
+    score: float | None
+    timings_s: dict = field(default_factory=dict)
+
+
+def _to_mm(depth: np.ndarray, depth_scale_mm: float | None) -> np.ndarray:
+    d = np.asarray(depth)
+    if d.ndim == 3 and d.shape[2] == 1:
+        d = d[..., 0]
+    if d.ndim != 2 or d.size == 0:
+        raise HandSegError(f"depth must be a non-empty 2-D image, got shape {d.shape}")
+    if depth_scale_mm is not None:
+        out = d.astype(np.float32) * np.float32(depth_scale_mm)
+    elif np.issubdtype(d.dtype, np.integer):
+        out = d.astype(np.float32)
+    else:
+        out = d.astype(np.float32) * np.float32(1000.0)
+    out[~np.isfinite(out) | (out < 0)] = 0
+    return out
+
+
+class HandExtractor:
+    """Detect, track and segment the hand in whole depth frames.
+
+    Parameters
+    ----------
+    intrinsics : Intrinsics of the depth image (None: ``Intrinsics.default`` of the frame size).
+    depth_scale_mm : multiply raw depth by this to get mm (None: integer = mm, float = metres).
+    v_max_mm : the sensor's maximum depth (eq. 2).
+    work_width : working width for detection and segmentation (input is sampled down by an integer).
+    t_mean_mm, t_step_mm : region-growing thresholds (eq. 4 and the local step guard).
+    hand_radius_mm : growth limit around the seed.
+    area_range_mm2 : hand-area prior (min, max).
+    border_max : largest fraction of the hand outline allowed on the image border.
+    bank : TemplateBank for detection (default: open hand, 6 scales x 18 rotations).
+    calibration : ColorCalibration when color and depth are not registered.
+    track : use the Kalman tracker between frames (False: detect in every frame).
+    """
+
+    def __init__(self, intrinsics: Intrinsics | None = None, *, depth_scale_mm: float | None = None,
+                 v_max_mm: float = 4000.0, work_width: int = 320, t_mean_mm: float = 70.0,
+                 t_step_mm: float = 20.0, hand_radius_mm: float = 150.0,
+                 area_range_mm2: tuple[float, float] = (3000.0, 26000.0), border_max: float = 0.08,
+                 bank: TemplateBank | None = None, calibration: ColorCalibration | None = None,
+                 track: bool = True, n_candidates: int = 10, track_gate_mm: float = 90.0) -> None:
+        self.intrinsics = intrinsics
+        self.depth_scale_mm = depth_scale_mm
+        self.v_max_mm = float(v_max_mm)
+        self.work_width = int(work_width)
+        self.t_mean_mm = float(t_mean_mm)
+        self.t_step_mm = float(t_step_mm)
+        self.hand_radius_mm = float(hand_radius_mm)
+        self.area_range_mm2 = (float(area_range_mm2[0]), float(area_range_mm2[1]))
+        self.border_max = float(border_max)
+        self._bank = bank
+        self.calibration = calibration
+        self.track = bool(track)
+        self.n_candidates = int(n_candidates)
+        self.track_gate_mm = float(track_gate_mm)
+        self.tracker = KalmanTracker3D()
+        self._last_t: float | None = None
+
+    @property
+    def bank(self) -> TemplateBank:
+        if self._bank is None:
+            self._bank = TemplateBank(lengths_px=(32.0, 44.0, 60.0, 82.0, 112.0, 150.0),
+                                      angles_deg=tuple(range(-180, 180, 20)))
+        return self._bank
+
+    def reset(self) -> None:
+        """Forget the track (the next frame runs detection)."""
+        self.tracker.reset(None)
+        self._last_t = None
+
+    # -- per-frame ------------------------------------------------------------------------------
+    def extract(self, depth: np.ndarray, color: np.ndarray | None = None, t_s: float | None = None
+                ) -> HandMask:
+        """Extract the hand of one frame.
+
+        Parameters
+        ----------
+        depth : (H, W) depth (see ``depth_scale_mm``), 0 = no reading.
+        color : optional (Hc, Wc, 3) uint8 image; the mask is mapped onto it.
+        t_s : frame time in seconds (for the tracker's dt; default 1/30 s steps).
+
+        Raises
+        ------
+        HandSegError
+        """
+        tm: dict[str, float] = {}
+        t0 = time.perf_counter()
+        full = _to_mm(depth, self.depth_scale_mm)
+        H, W = full.shape
+        if color is not None:
+            c = np.asarray(color)
+            if c.ndim not in (2, 3):
+                raise HandSegError(f"color must be an (H, W, 3) image, got shape {c.shape}")
+            if self.calibration is None and c.shape[:2] != (H, W):
+                raise HandSegError(f"color {c.shape[1]}x{c.shape[0]} and depth {W}x{H} differ in "
+                                   "size and no depth-to-color calibration was given")
+        intr = self.intrinsics or Intrinsics.default(W, H)
+        if (intr.width, intr.height) != (W, H):
+            raise HandSegError(f"depth is {W}x{H} but the intrinsics are {intr.width}x{intr.height}")
+        if not np.any(full > 0):
+            raise HandSegError("depth frame has no valid reading (all zero)")
+        k = max(1, int(round(W / self.work_width)))
+        work_raw = full[::k, ::k]
+        fx, fy, cx, cy = intr.fx / k, intr.fy / k, intr.cx / k, intr.cy / k
+        dt = 1.0 / 30.0 if (t_s is None or self._last_t is None) else max(1e-3, t_s - self._last_t)
+        self._last_t = t_s if t_s is not None else (self._last_t or 0.0) + dt
+
+        seed = None
+        if self.track and self.tracker.initialised:
+            p = self.tracker.predict(dt)
+            if p[2] > 0:
+                u, v = fx * p[0] / p[2] + cx, fy * p[1] / p[2] + cy
+                r = int(np.ceil((self.hand_radius_mm + self.track_gate_mm) * fx / p[2]))
+                x0, x1 = max(0, int(u) - r), min(work_raw.shape[1], int(u) + r + 1)
+                y0, y1 = max(0, int(v) - r), min(work_raw.shape[0], int(v) + r + 1)
+                if x1 > x0 and y1 > y0:
+                    seed = (p, (x0, y0, x1, y1), (u, v))
+        tm["preprocess"] = time.perf_counter() - t0
+        failures: list[str] = []
+        result = None
+        if seed is not None:
+            t1 = time.perf_counter()
+            p, (x0, y0, x1, y1), (u, v) = seed
+            work = np.zeros_like(work_raw)
+            work[y0:y1, x0:x1] = median_filter(work_raw[y0:y1, x0:x1], 4)
+            tm["median"] = time.perf_counter() - t1
+            t2 = time.perf_counter()
+            sxy = self._find_seed(work, u, v, p[2], int(np.ceil(40.0 * fx / p[2])))
+            tm["track"] = time.perf_counter() - t2
+            if sxy is not None:
+                t3 = time.perf_counter()
+                result = self._segment(work, sxy, fx, failures)
+                tm["segment"] = time.perf_counter() - t3
+                if result is not None and abs(result[2] - p[2]) > 2 * self.track_gate_mm:
+                    failures.append("tracked hand jumped in depth")
+                    result = None
+        detected = False
+        score = None
+        if result is None:
+            detected = True
+            t1 = time.perf_counter()
+            work = median_filter(work_raw, 4)
+            tm["median"] = tm.get("median", 0.0) + time.perf_counter() - t1
+            t2 = time.perf_counter()
+            cands = detect_candidates(work, self.bank, fx, self.v_max_mm, self.n_candidates,
+                                      edges=depth_edges(work))
+            tm["detect"] = time.perf_counter() - t2
+            t3 = time.perf_counter()
+            for cand in cands:
+                sxy = self._find_seed(work, cand.x, cand.y, cand.v_can_mm, 3)
+                if sxy is None:
+                    continue
+                result = self._segment(work, sxy, fx, failures)
+                if result is not None:
+                    score = cand.score
+                    break
+            tm["segment"] = tm.get("segment", 0.0) + time.perf_counter() - t3
+            if result is None:
+                self.tracker.reset(None)
+                if not cands:
+                    raise HandSegError("no hand found: no chamfer match of the hand template")
+                border = [f for f in failures if "border" in f]
+                raise HandSegError(border[0] if border else
+                                   f"no hand found among {len(cands)} candidates ({failures[0] if failures else 'no seed'})")
+        t4 = time.perf_counter()
+        hand_w, _, zmean = result
+        up = cv2.resize(hand_w, (W, H), interpolation=cv2.INTER_NEAREST) if k > 1 else hand_w
+        if k > 1:
+            band = (full > 0) & (np.abs(full - zmean) < self.t_mean_mm)
+            grown = cv2.dilate(up, np.ones((k + 1, k + 1), np.uint8))
+            inner = cv2.erode(up, np.ones((k + 1, k + 1), np.uint8))
+            up = ((grown > 0) & band | (inner > 0)).astype(np.uint8)
+        ys, xs = np.nonzero(up)
+        cxp, cyp = float(xs.mean()), float(ys.mean())
+        centre = np.array([(cxp - intr.cx) * zmean / intr.fx, (cyp - intr.cy) * zmean / intr.fy, zmean])
+        if detected:
+            self.tracker.reset(centre)
+        else:
+            self.tracker.correct(centre)
+        area = float(np.count_nonzero(up)) * (zmean / intr.fx) * (zmean / intr.fy)
+        cmask = None
+        if color is not None:
+            try:
+                cmask = map_mask_to_color(up, full, np.asarray(color).shape[:2], self.calibration)
+            except ValueError as e:
+                raise HandSegError(str(e)) from None
+        tm["map"] = time.perf_counter() - t4
+        tm["total"] = time.perf_counter() - t0
+        return HandMask(up, cmask, (cxp, cyp), centre, zmean, area, detected, score, tm)
+
+    # -- helpers --------------------------------------------------------------------------------
+    def _find_seed(self, work: np.ndarray, u: float, v: float, z: float, radius: int):
+        """The valid pixel nearest to (u, v) whose depth is within the tracking gate of z."""
+        h, w = work.shape
+        iu, iv = int(round(u)), int(round(v))
+        x0, x1 = max(0, iu - radius), min(w, iu + radius + 1)
+        y0, y1 = max(0, iv - radius), min(h, iv + radius + 1)
+        if x1 <= x0 or y1 <= y0:
+            return None
+        win = work[y0:y1, x0:x1]
+        ok = (win > 0) & (np.abs(win - z) < self.track_gate_mm)
+        if not ok.any():
+            return None
+        yy, xx = np.nonzero(ok)
+        i = int(np.argmin((xx + x0 - u) ** 2 + (yy + y0 - v) ** 2))
+        return int(xx[i] + x0), int(yy[i] + y0)
+
+    def _segment(self, work: np.ndarray, sxy: tuple[int, int], fx: float, failures: list[str]):
+        """Region growing + wrist cut + priors at the working resolution; None on failure."""
+        z0 = float(work[sxy[1], sxy[0]])
+        grown = region_grow(work, sxy, self.t_mean_mm, self.t_step_mm,
+                            self.hand_radius_mm * fx / z0)
+        n = int(np.count_nonzero(grown))
+        if n == 0:
+            failures.append("empty region at the seed")
+            return None
+        zmean = float(work[grown > 0].mean())
+        cut = wrist_cut(grown, sxy, fx / zmean, self.area_range_mm2)
+        hand = cut.mask
+        npx = int(np.count_nonzero(hand))
+        if npx == 0:
+            failures.append("wrist cut left nothing")
+            return None
+        zmean = float(work[hand > 0].mean())
+        area = npx * (zmean / fx) ** 2
+        if area < self.area_range_mm2[0]:
+            failures.append(f"region too small for a hand ({area / 100:.0f} cm^2)")
+            return None
+        if area > 1.6 * self.area_range_mm2[1]:
+            failures.append(f"region too large for a hand ({area / 100:.0f} cm^2)")
+            return None
+        bc = border_contact(hand)
+        if bc > self.border_max:
+            failures.append(f"hand touches the image border ({bc:.0%} of its outline)")
+            return None
+        return hand, cut, zmean

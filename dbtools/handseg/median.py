@@ -1,0 +1,146 @@
+"""Median filter of the depth image with an even (4 x 4) window, as in Xu et al. section III.
+
+OpenCV's ``medianBlur`` accepts odd apertures only; this module implements the
+even window directly (numba).  Conventions, fixed and tested:
+
+* the window of output pixel (r, c) covers rows ``r - (k-1)//2 .. r + k//2`` and
+  the same columns (for k = 4: offsets -1..+2, MATLAB ``medfilt2``'s anchor);
+* the median of the k*k values is the mean of the two middle order statistics
+  (the k*k/2-th and (k*k/2+1)-th smallest) when k*k is even;
+* missing readings (0) take part as values, so isolated holes are filled and
+  thin invalid seams are kept, which is what the paper uses the filter for;
+* the image is extended by edge replication.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+__all__ = ["median_filter_even", "median_filter"]
+
+
+@nb.njit(cache=True)
+def _sort4(a, b, c, d):
+    if a > b:
+        a, b = b, a
+    if c > d:
+        c, d = d, c
+    if a > c:
+        a, c = c, a
+    if b > d:
+        b, d = d, b
+    if b > c:
+        b, c = c, b
+    return a, b, c, d
+
+
+@nb.njit(cache=True)
+def _median4x4(img, out):
+    h, w = img.shape
+    cols = np.empty((w + 3, 4), dtype=np.float32)
+    for r in range(h):
+        r0 = max(r - 1, 0)
+        r1 = r
+        r2 = min(r + 1, h - 1)
+        r3 = min(r + 2, h - 1)
+        # sorted 4-row column for every (padded) column: index j <-> image column j-1
+        for j in range(w + 3):
+            c = min(max(j - 1, 0), w - 1)
+            a, b, cc, d = _sort4(img[r0, c], img[r1, c], img[r2, c], img[r3, c])
+            cols[j, 0] = a
+            cols[j, 1] = b
+            cols[j, 2] = cc
+            cols[j, 3] = d
+        for c in range(w):
+            # 4-way merge of columns c..c+3 (image columns c-1..c+2) up to the 9th value
+            p0 = 0
+            p1 = 0
+            p2 = 0
+            p3 = 0
+            v8 = np.float32(0.0)
+            v9 = np.float32(0.0)
+            for k in range(9):
+                best = np.float32(3.4e38)
+                which = 0
+                if p0 < 4 and cols[c, p0] < best:
+                    best = cols[c, p0]
+                    which = 0
+                if p1 < 4 and cols[c + 1, p1] < best:
+                    best = cols[c + 1, p1]
+                    which = 1
+                if p2 < 4 and cols[c + 2, p2] < best:
+                    best = cols[c + 2, p2]
+                    which = 2
+                if p3 < 4 and cols[c + 3, p3] < best:
+                    best = cols[c + 3, p3]
+                    which = 3
+                if which == 0:
+                    p0 += 1
+                elif which == 1:
+                    p1 += 1
+                elif which == 2:
+                    p2 += 1
+                else:
+                    p3 += 1
+                if k == 7:
+                    v8 = best
+                v9 = best
+            out[r, c] = np.float32(0.5) * (v8 + v9)
+
+
+@nb.njit(cache=True)
+def _median_generic(img, k, out):
+    h, w = img.shape
+    lo = (k - 1) // 2
+    n = k * k
+    buf = np.empty(n, dtype=np.float32)
+    for r in range(h):
+        for c in range(w):
+            m = 0
+            for dr in range(-lo, k - lo):
+                rr = min(max(r + dr, 0), h - 1)
+                for dc in range(-lo, k - lo):
+                    cc = min(max(c + dc, 0), w - 1)
+                    buf[m] = img[rr, cc]
+                    m += 1
+            s = np.sort(buf)
+            if n % 2 == 0:
+                out[r, c] = np.float32(0.5) * (s[n // 2 - 1] + s[n // 2])
+            else:
+                out[r, c] = s[n // 2]
+
+
+def median_filter(depth: np.ndarray, size: int = 4) -> np.ndarray:
+    """Median filter with a ``size`` x ``size`` window (any size >= 1, even or odd).
+
+    Parameters
+    ----------
+    depth : (H, W) array, any numeric dtype (e.g. uint16 mm or float32 mm).
+    size : int
+        Window side.  4 (the paper's) uses a fast merge kernel; other sizes a
+        generic sort.
+
+    Returns
+    -------
+    (H, W) float32 filtered image, same unit as the input.
+    """
+    d = np.asarray(depth)
+    if d.ndim != 2:
+        raise ValueError(f"depth must be a 2-D image, got shape {d.shape}")
+    if int(size) < 1:
+        raise ValueError(f"median window must be >= 1, got {size}")
+    img = np.ascontiguousarray(d, dtype=np.float32)
+    out = np.empty_like(img)
+    if img.size == 0:
+        return out
+    if int(size) == 4:
+        _median4x4(img, out)
+    else:
+        _median_generic(img, int(size), out)
+    return out
+
+
+def median_filter_even(depth: np.ndarray) -> np.ndarray:
+    """The paper's 4 x 4 depth median filter; see the module docstring for the conventions."""
+    return median_filter(depth, 4)
