@@ -18,20 +18,15 @@ _DIGIT_DOF = np.array(
 )
 
 
-@nb.njit(cache=True, fastmath=False)
-def rotvec_to_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
-    """Rodrigues' formula: rotation vector (radians) -> 3x3 rotation matrix."""
+@nb.njit(cache=True)
+def _rotvec_into(rx: float, ry: float, rz: float, out: np.ndarray) -> None:
+    """Rodrigues' formula: rotation vector (radians) -> 3x3 rotation matrix, written into ``out``."""
     th = np.sqrt(rx * rx + ry * ry + rz * rz)
-    out = np.eye(3)
-    if th < 1e-12:
-        # first order: I + [r]x
-        out[0, 1] = -rz
-        out[0, 2] = ry
-        out[1, 0] = rz
-        out[1, 2] = -rx
-        out[2, 0] = -ry
-        out[2, 1] = rx
-        return out
+    if th < 1e-12:  # first order: I + [r]x
+        out[0, 0], out[0, 1], out[0, 2] = 1.0, -rz, ry
+        out[1, 0], out[1, 1], out[1, 2] = rz, 1.0, -rx
+        out[2, 0], out[2, 1], out[2, 2] = -ry, rx, 1.0
+        return
     kx, ky, kz = rx / th, ry / th, rz / th
     c, s = np.cos(th), np.sin(th)
     v = 1.0 - c
@@ -44,35 +39,44 @@ def rotvec_to_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
     out[2, 0] = kz * kx * v - ky * s
     out[2, 1] = kz * ky * v + kx * s
     out[2, 2] = c + kz * kz * v
+
+
+@nb.njit(cache=True)
+def rotvec_to_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
+    """Rodrigues' formula: rotation vector (radians) -> 3x3 rotation matrix."""
+    out = np.empty((3, 3))
+    _rotvec_into(rx, ry, rz, out)
     return out
 
 
 @nb.njit(cache=True, inline="always")
-def _rz_rx(a: float, f: float) -> np.ndarray:
-    """Rz(a) @ Rx(f)."""
+def _mul_rz_rx(r, a, f, tmp):
+    """r <- r @ Rz(a) @ Rx(f), in place (tmp is a 3x3 scratch array)."""
     ca, sa = np.cos(a), np.sin(a)
     cf, sf = np.cos(f), np.sin(f)
-    m = np.empty((3, 3))
-    m[0, 0] = ca
-    m[0, 1] = -sa * cf
-    m[0, 2] = sa * sf
-    m[1, 0] = sa
-    m[1, 1] = ca * cf
-    m[1, 2] = -ca * sf
-    m[2, 0] = 0.0
-    m[2, 1] = sf
-    m[2, 2] = cf
-    return m
+    # m = Rz(a) @ Rx(f)
+    m00, m01, m02 = ca, -sa * cf, sa * sf
+    m10, m11, m12 = sa, ca * cf, -ca * sf
+    m21, m22 = sf, cf
+    for i in range(3):
+        r0, r1, r2 = r[i, 0], r[i, 1], r[i, 2]
+        tmp[i, 0] = r0 * m00 + r1 * m10
+        tmp[i, 1] = r0 * m01 + r1 * m11 + r2 * m21
+        tmp[i, 2] = r0 * m02 + r1 * m12 + r2 * m22
+    r[:, :] = tmp
 
 
 @nb.njit(cache=True)
-def _fk_one(pose, lengths, bases, base_rot, abd_sign, dof, out):
-    rw = rotvec_to_matrix(pose[0], pose[1], pose[2])
-    t = pose[3:6]
+def _fk_one(pose, lengths, bases, base_rot, abd_sign, dof, out, rw, r, tmp):
+    _rotvec_into(pose[0], pose[1], pose[2], rw)
     for k in range(5):
-        p = rw @ bases[k] + t
-        out[4 * k] = p
-        r = rw @ base_rot[k]
+        for i in range(3):
+            acc = pose[3 + i]
+            for j in range(3):
+                acc += rw[i, j] * bases[k, j]
+            out[4 * k, i] = acc
+            for j in range(3):
+                r[i, j] = rw[i, 0] * base_rot[k, 0, j] + rw[i, 1] * base_rot[k, 1, j] + rw[i, 2] * base_rot[k, 2, j]
         for seg in range(3):
             if seg == 0:
                 a = abd_sign[k] * pose[dof[k, 1]]
@@ -83,16 +87,22 @@ def _fk_one(pose, lengths, bases, base_rot, abd_sign, dof, out):
             else:
                 a = 0.0
                 f = pose[dof[k, 4]]
-            r = r @ _rz_rx(a, f)
+            _mul_rz_rx(r, a, f, tmp)
             ln = lengths[k, seg]
-            p = p + ln * r[:, 1]
-            out[4 * k + seg + 1] = p
+            for i in range(3):
+                out[4 * k + seg + 1, i] = out[4 * k + seg, i] + ln * r[i, 1]
 
 
 @nb.njit(cache=True, parallel=True)
 def _fk_batch(poses, lengths, bases, base_rot, abd_sign, dof, out):
-    for i in nb.prange(poses.shape[0]):
-        _fk_one(poses[i], lengths, bases, base_rot, abd_sign, dof, out[i])
+    n = poses.shape[0]
+    n_chunks = min(n, 64)
+    for c in nb.prange(n_chunks):
+        rw = np.empty((3, 3))
+        r = np.empty((3, 3))
+        tmp = np.empty((3, 3))
+        for i in range(c * n // n_chunks, (c + 1) * n // n_chunks):
+            _fk_one(poses[i], lengths, bases, base_rot, abd_sign, dof, out[i], rw, r, tmp)
 
 
 def forward_kinematics(poses: np.ndarray, model: HandModel = DEFAULT_MODEL) -> np.ndarray:
