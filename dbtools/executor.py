@@ -1,0 +1,172 @@
+"""One executor interface for the work that grows with the data.
+
+Feature and signature extraction over many frames, database queries and bench
+runs call ``executor.map(fn, items)``; the same code then runs
+
+- serially (``workers=1``, the reference),
+- on a local process pool (default: one worker per core, with OpenCV, BLAS and
+  numba pinned to one thread per worker so that workers do not fight), or
+- on a Dask distributed cluster (``scheduler="tcp://host:8786"``, or
+  ``scheduler="local:N"`` for an in-process test cluster of N workers).
+
+``fn`` must be a module-level function (picklable); ``shared`` objects (a
+fitted recognizer, a codebook) are sent to each worker once, not per item.
+Results come back in input order whatever the backend.
+"""
+
+from __future__ import annotations
+
+import os
+from abc import ABC, abstractmethod
+from typing import Any, Callable, Sequence
+
+from dbtools.errors import UserError
+
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
+def pin_threads() -> None:
+    """Limit this process to one compute thread per library (called in every worker)."""
+    for v in _THREAD_VARS:
+        os.environ[v] = "1"
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)
+    except ImportError:  # pragma: no cover - opencv is a dependency
+        pass
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
+    except ImportError:  # pragma: no cover - threadpoolctl comes with scikit-learn
+        pass
+    try:
+        import numba
+
+        numba.set_num_threads(1)
+    except (ImportError, ValueError):  # pragma: no cover
+        pass
+
+
+_SHARED: dict[int, Any] = {}
+
+
+def _init_worker(shared: Any) -> None:
+    pin_threads()
+    _SHARED[0] = shared
+
+
+def _call_shared(fn: Callable, chunk: Sequence) -> list:
+    return [fn(_SHARED[0], x) for x in chunk]
+
+
+def _call_with(fn: Callable, shared: Any, chunk: Sequence) -> list:
+    return [fn(shared, x) for x in chunk]
+
+
+def _chunks(items: Sequence, n: int) -> list[list]:
+    size = max(1, -(-len(items) // n))
+    return [list(items[i : i + size]) for i in range(0, len(items), size)]
+
+
+class Executor(ABC):
+    """Maps ``fn(shared, item)`` over items; results in input order."""
+
+    workers: int = 1
+
+    @abstractmethod
+    def map(self, fn: Callable[[Any, Any], Any], items: Sequence, shared: Any = None) -> list:
+        """``[fn(shared, x) for x in items]``, possibly in parallel."""
+
+    def close(self) -> None:
+        """Release workers (no-op for the serial executor)."""
+
+    def describe(self) -> str:
+        return f"{type(self).__name__}(workers={self.workers})"
+
+    def __enter__(self) -> "Executor":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class SerialExecutor(Executor):
+    def map(self, fn, items, shared=None):
+        return [fn(shared, x) for x in items]
+
+
+class ProcessExecutor(Executor):
+    """A local process pool; ``chunks_per_worker`` trades balance against pickling overhead."""
+
+    def __init__(self, workers: int | None = None, chunks_per_worker: int = 4) -> None:
+        self.workers = workers or os.cpu_count() or 1
+        self.chunks_per_worker = chunks_per_worker
+
+    def map(self, fn, items, shared=None):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        items = list(items)
+        if not items:
+            return []
+        ctx = mp.get_context("spawn")  # no forked copies of open3d / numba thread pools
+        chunks = _chunks(items, self.workers * self.chunks_per_worker)
+        with ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker,
+                                 initargs=(shared,)) as pool:
+            parts = list(pool.map(_call_shared, [fn] * len(chunks), chunks))
+        return [r for part in parts for r in part]
+
+
+class DaskExecutor(Executor):
+    """Dask distributed: ``address`` of a running scheduler, or ``local:N`` for a local cluster."""
+
+    def __init__(self, address: str, chunks_per_worker: int = 4) -> None:
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError:
+            raise UserError("--scheduler needs Dask: pip install 'handdb[dask]'") from None
+        self._cluster = None
+        if address.startswith("local:"):
+            n = int(address.split(":", 1)[1] or 2)
+            self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                         dashboard_address=None)
+            self.client = Client(self._cluster)
+        else:
+            try:
+                self.client = Client(address, timeout="10s")
+            except OSError as e:
+                raise UserError(f"cannot reach the Dask scheduler at {address}: {e}") from None
+        self.client.run(pin_threads)
+        self.workers = max(1, len(self.client.scheduler_info()["workers"]))
+        self.chunks_per_worker = chunks_per_worker
+
+    def map(self, fn, items, shared=None):
+        items = list(items)
+        if not items:
+            return []
+        shared_f = self.client.scatter([shared], broadcast=True)[0] if shared is not None else None
+        chunks = _chunks(items, self.workers * self.chunks_per_worker)
+        futures = [self.client.submit(_call_with, fn, shared_f, c, pure=False) for c in chunks]
+        parts = self.client.gather(futures)
+        return [r for part in parts for r in part]
+
+    def describe(self) -> str:
+        return f"DaskExecutor({self.client.scheduler.address}, workers={self.workers})"
+
+    def close(self) -> None:
+        self.client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+
+
+def make_executor(workers: int | None = None, scheduler: str | None = None) -> Executor:
+    """The executor for CLI flags ``--workers N`` / ``--scheduler ADDRESS``."""
+    if scheduler:
+        return DaskExecutor(scheduler)
+    if workers is not None and workers < 1:
+        raise UserError(f"--workers must be at least 1, got {workers}")
+    if workers == 1:
+        return SerialExecutor()
+    return ProcessExecutor(workers)

@@ -1,0 +1,42 @@
+"""The executor backends give the same results, in order, as the serial reference."""
+
+import numpy as np
+import pytest
+
+from dbtools.errors import UserError
+from dbtools.executor import ProcessExecutor, SerialExecutor, make_executor
+
+
+def _work(shared, x):
+    # deterministic numeric work that depends on the shared object and the item
+    rng = np.random.default_rng(x)
+    m = rng.normal(size=(30, 30)) + shared["offset"]
+    return float(np.linalg.eigvalsh(m @ m.T).max()), x
+
+
+SHARED = {"offset": 0.25}
+
+
+def test_process_pool_matches_serial_in_order():
+    items = list(range(23))
+    ref = SerialExecutor().map(_work, items, SHARED)
+    got = ProcessExecutor(2).map(_work, items, SHARED)
+    assert got == ref
+    assert [x for _, x in got] == items
+
+
+def test_local_dask_cluster_matches_serial():
+    pytest.importorskip("distributed")
+    items = list(range(17))
+    ref = SerialExecutor().map(_work, items, SHARED)
+    with make_executor(scheduler="local:2") as ex:
+        assert ex.workers == 2
+        assert ex.map(_work, items, SHARED) == ref
+        assert ex.map(_work, [], SHARED) == []
+
+
+def test_bad_settings_are_user_errors():
+    with pytest.raises(UserError, match="--workers"):
+        make_executor(workers=0)
+    with pytest.raises(UserError, match="Dask scheduler"):
+        make_executor(scheduler="tcp://127.0.0.1:1")
