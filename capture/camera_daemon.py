@@ -1,0 +1,168 @@
+"""The camera capture daemon: one process, one source, one MCAP file.
+
+Run as ``python -m capture.camera_daemon SPEC.json`` by the supervisor.  SIGTERM or
+SIGINT finishes the file and exits 0.  It writes a small status JSON (atomically,
+twice a second) that the supervisor shows in its status line.  Exit codes: 0 ok,
+4 device absent or lost, 5 disk full, 1 anything else.
+"""
+
+from __future__ import annotations
+
+import errno
+import json
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+from capture import messages as M
+from capture.camera import CameraSource, SimCamera, SimCameraConfig
+from capture.mcap_writer import McapDeviceWriter
+from dbtools.errors import DeviceError, UserError
+
+
+def make_source(spec: dict) -> CameraSource:
+    """The camera source named by ``spec["source"]``: ``sim``, ``oak`` or ``replay:PATH``."""
+    src = spec["source"]
+    if src == "sim":
+        from capture.protocol import build_motion
+
+        motion = build_motion(spec["motion"])
+        cfg = SimCameraConfig(**spec.get("sim", {}))
+        return SimCamera(motion, spec["t0_ns"], cfg, end_ns=spec.get("end_ns"))
+    if src == "oak":
+        from capture.oak import OakCamera, OakConfig
+
+        return OakCamera(OakConfig(**spec.get("oak", {})))
+    if src.startswith("replay:"):
+        from capture.replay import ReplayCamera
+
+        return ReplayCamera(src[len("replay:"):], realtime=bool(spec.get("replay_realtime", True)),
+                            t0_ns=spec.get("t0_ns"), end_ns=spec.get("end_ns"))
+    raise UserError(f"unknown camera source {src!r} (use oak, sim or replay:PATH)")
+
+
+def _write_status(path: Path | None, status: dict) -> None:
+    if path is None:
+        return
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(status))
+    os.replace(tmp, path)
+
+
+def run(spec: dict) -> int:
+    """Record until the source ends, ``end_ns`` passes, or a stop signal arrives."""
+    stop = {"flag": False}
+
+    def _on_signal(signum, _frame):
+        stop["flag"] = True
+
+    signal.signal(signal.SIGTERM, _on_signal)
+    signal.signal(signal.SIGINT, _on_signal)
+    out = Path(spec["session"]) / spec["file"]
+    status_path = Path(spec["status_file"]) if spec.get("status_file") else None
+    end_ns = spec.get("end_ns")
+    fmt = spec.get("color_format", "jpeg")
+    quality = int(spec.get("jpeg_quality", 90))
+    source = make_source(spec)
+    try:
+        source.open()
+    except DeviceError as e:
+        print(f"camera daemon: {e}", file=sys.stderr)
+        return 4
+    meta = {"rig": {"config_json": json.dumps(spec.get("config", {}))},
+            "camera": {k: str(v) for k, v in source.info().items()},
+            "session": {"t0_ns": str(spec.get("t0_ns", "")), "source": spec["source"]}}
+    status = {"device": "camera", "frames": 0, "drops": 0, "fps": 0.0, "bytes": 0, "queue": 0,
+              "state": "recording", "pid": os.getpid(), "file": spec["file"]}
+    code = 0
+    writer = McapDeviceWriter(out, "camera", meta)
+    try:
+        now = time.monotonic_ns()
+        writer.write_json(M.TOPIC_EVENTS, M.event("start", f"camera {spec['source']} recording",
+                                                  source=spec["source"]), now, now)
+        intr = getattr(source, "intrinsics", None)
+        if intr is not None:
+            writer.attach("intrinsics.json", json.dumps(intr.to_dict()).encode(), "application/json")
+        last_status, win_start, win_frames = 0.0, time.monotonic(), 0
+        while not stop["flag"]:
+            try:
+                fr = source.read(timeout_s=1.0)
+            except DeviceError as e:
+                t = time.monotonic_ns()
+                writer.write_json(M.TOPIC_EVENTS, M.event("fault", str(e)), t, t)
+                print(f"camera daemon: {e}", file=sys.stderr)
+                code = 4
+                break
+            for seq, reason in source.pop_drops():
+                t = time.monotonic_ns()
+                writer.write_json(M.TOPIC_EVENTS, M.event("drop", reason, seq=seq), t, t)
+            if fr is None:
+                if getattr(source, "exhausted", True):
+                    break
+                continue
+            if end_ns is not None and fr.host_ns >= end_ns:
+                break
+            _write_frame(writer, fr, fmt, quality)
+            status["frames"] += 1
+            win_frames += 1
+            mono = time.monotonic()
+            if mono - last_status >= 0.5:
+                status.update(fps=win_frames / max(mono - win_start, 1e-9), drops=source.dropped,
+                              bytes=writer.bytes_written, queue=getattr(source, "queue_depth", 0),
+                              lag_s=(time.monotonic_ns() - fr.host_ns) / 1e9)
+                _write_status(status_path, status)
+                last_status, win_start, win_frames = mono, mono, 0
+        t = time.monotonic_ns()
+        writer.write_json(M.TOPIC_EVENTS, M.event("stop", "camera stopped", frames=status["frames"],
+                                                  drops=source.dropped), t, t)
+    except OSError as e:
+        code = 5 if e.errno == errno.ENOSPC or "No space" in str(e) else 1
+        print(f"camera daemon: write failed: {e}", file=sys.stderr)
+    finally:
+        source.close()
+        try:
+            writer.close()
+        except OSError as e:
+            print(f"camera daemon: could not finish {out}: {e}", file=sys.stderr)
+            code = code or 5
+        status.update(state="finished" if code == 0 else "failed", drops=source.dropped,
+                      bytes=out.stat().st_size if out.exists() else 0, exit_code=code)
+        _write_status(status_path, status)
+    return code
+
+
+def _write_frame(writer: McapDeviceWriter, fr, fmt: str, quality: int) -> None:
+    seq = fr.seq + 1  # MCAP sequence 0 means "none"
+    recv, cap = fr.recv_ns, fr.host_ns
+    if fr.color is not None:
+        writer.write_proto(M.TOPIC_COLOR, M.compressed_image(fr.color, cap, fmt=fmt, quality=quality),
+                           recv, cap, seq)
+    writer.write_proto(M.TOPIC_DEPTH, M.depth_image(fr.depth, cap), recv, cap, seq)
+    writer.write_proto(M.TOPIC_CALIBRATION, M.camera_calibration(fr.intrinsics, cap), recv, cap, seq)
+    if fr.truth is not None:
+        writer.write_json(M.TOPIC_GROUND_TRUTH, {"seq": fr.seq, "pose": fr.truth["pose"].tolist(),
+                                                 "label": fr.truth["label"],
+                                                 "forearm_dir": list(map(float, fr.truth["forearm_dir"]))},
+                          recv, cap, seq)
+    writer.write_json(M.TOPIC_FRAME_INFO, {"seq": fr.seq, "host_ns": cap, "device_ns": fr.device_ns,
+                                           "exposure_us": fr.exposure_us, "width": fr.depth.shape[1],
+                                           "height": fr.depth.shape[0]}, recv, cap, seq)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 1:
+        print("usage: python -m capture.camera_daemon SPEC.json", file=sys.stderr)
+        return 2
+    try:
+        spec = json.loads(Path(argv[0]).read_text())
+        return run(spec)
+    except UserError as e:
+        print(f"camera daemon: {e}", file=sys.stderr)
+        return e.exit_code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,169 @@
+"""Resolve a recording request (flags + rig.toml) into daemon specs and run the supervisor.
+
+Config (``rig.toml``), every key optional; command-line flags override it::
+
+    [camera]
+    source = "sim"          # oak | sim | replay:PATH
+    fps = 30
+    width = 640
+    height = 480
+    color_format = "jpeg"   # or png (lossless)
+    jpeg_quality = 90
+    [glove]
+    kind = "none"           # cyberglove[:PORT] | 5dt | sim | none
+    rate_hz = 100
+    [sim]
+    realtime = true
+    seed = 0
+    drop_prob = 0.0
+    jitter_ns = 0
+    glove_offset_ns = 250000000     # injected glove clock offset (ground truth for sync)
+    glove_drift_ppm = 40.0
+    [session]
+    duration_s = 60
+    protocol = "capture/protocols/xu_eight_postures.toml"
+"""
+
+from __future__ import annotations
+
+import copy
+import sys
+import time
+import tomllib
+from pathlib import Path
+
+from capture.protocol import Protocol, build_motion, default_prompts, prompts_from_motion
+from capture.supervisor import DaemonSpec, Supervisor
+from dbtools.errors import UserError
+
+DEFAULTS = {
+    "camera": {"source": "sim", "fps": 30.0, "width": 640, "height": 480, "color_format": "jpeg",
+               "jpeg_quality": 90},
+    "glove": {"kind": "none", "rate_hz": 100.0},
+    "sim": {"realtime": True, "seed": 0, "drop_prob": 0.0, "jitter_ns": 0,
+            "glove_offset_ns": 250_000_000, "glove_drift_ppm": 40.0},
+    "session": {"duration_s": None, "protocol": None, "lead_in_s": 1.5},
+}
+
+
+def load_config(path: str | Path | None) -> dict:
+    """DEFAULTS updated by the TOML file ``path`` (unknown sections/keys are refused)."""
+    cfg = copy.deepcopy(DEFAULTS)
+    if path is None:
+        return cfg
+    p = Path(path)
+    try:
+        d = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise UserError(f"{p}: config file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise UserError(f"{p}: not valid TOML ({e})") from None
+    for sec, vals in d.items():
+        if sec not in cfg or not isinstance(vals, dict):
+            raise UserError(f"{p}: unknown section [{sec}] (known: {', '.join(cfg)})")
+        for k, v in vals.items():
+            if k not in cfg[sec]:
+                raise UserError(f"{p}: unknown key {sec}.{k} (known: {', '.join(cfg[sec])})")
+            cfg[sec][k] = v
+    return cfg
+
+
+def check_out_dir(out: Path) -> None:
+    """OUT must be a new or empty directory in a writable place."""
+    if out.exists():
+        if not out.is_dir():
+            raise UserError(f"{out}: exists and is not a directory")
+        if any(out.iterdir()):
+            raise UserError(f"{out}: exists and is not empty; choose a new session folder")
+    parent = out.parent if not out.exists() else out
+    probe_dir = parent
+    while not probe_dir.exists():
+        probe_dir = probe_dir.parent
+    import os
+
+    if not os.access(probe_dir, os.W_OK | os.X_OK):
+        raise UserError(f"{out}: cannot create the session folder ({probe_dir} is not writable)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"{out}: cannot create the session folder: {e.strerror or e}") from None
+
+
+def parse_camera(s: str) -> str:
+    if s in ("oak", "sim") or (s.startswith("replay:") and len(s) > 7):
+        return s
+    raise UserError(f"unknown camera source {s!r}: use oak, sim or replay:PATH")
+
+
+def parse_glove(s: str) -> tuple[str, str | None]:
+    kind, _, port = s.partition(":")
+    if kind not in ("cyberglove", "5dt", "sim", "none"):
+        raise UserError(f"unknown glove {s!r}: use cyberglove[:PORT], 5dt, sim or none")
+    if port and kind != "cyberglove":
+        raise UserError(f"glove {kind} takes no port (got {s!r})")
+    return kind, port or None
+
+
+def plan(cfg: dict, out: Path) -> tuple[list[DaemonSpec], int, int | None, list, dict | None]:
+    """Daemon specs, t0_ns, end_ns, prompts and ground truth for a resolved config."""
+    cam, glove, sim, ses = cfg["camera"], cfg["glove"], cfg["sim"], cfg["session"]
+    source = parse_camera(str(cam["source"]))
+    gkind, gport = parse_glove(str(glove["kind"]))
+    simulated = source == "sim" or gkind == "sim"
+    proto = Protocol.load(ses["protocol"]) if ses.get("protocol") else None
+    duration = ses.get("duration_s")
+    motion_spec = None
+    if simulated:
+        seed = int(sim["seed"])
+        if proto is not None:
+            motion_spec = {"kind": "protocol", "protocol": {"name": proto.name, "step": proto.steps,
+                                                            "init": proto.init,
+                                                            "closing_init": proto.closing_init},
+                           "file": proto.source, "seed": seed}
+        else:
+            motion_spec = {"kind": "session", "duration_s": float(duration or 30.0), "seed": seed}
+    if duration is None:
+        duration = proto.duration_s() if proto is not None else (30.0 if simulated else None)
+    if duration is not None and float(duration) <= 0:
+        raise UserError(f"--duration must be > 0, got {duration}")
+    t0_ns = time.monotonic_ns() + int(float(ses["lead_in_s"]) * 1e9)
+    end_ns = t0_ns + int(float(duration) * 1e9) if duration is not None else None
+    if proto is not None:
+        _keys, prompts = proto.keyframes(int(sim["seed"]))
+    elif simulated:
+        prompts = prompts_from_motion(build_motion(motion_spec))
+    else:
+        prompts = default_prompts(float(duration) if duration else 1e9, closing_init=duration is not None)
+    daemons = []
+    if source:
+        spec = {"source": source, "t0_ns": t0_ns, "end_ns": end_ns, "config": cfg,
+                "color_format": cam["color_format"], "jpeg_quality": cam["jpeg_quality"]}
+        if source == "sim":
+            spec["motion"] = motion_spec
+            spec["sim"] = {"fps": float(cam["fps"]), "width": int(cam["width"]), "height": int(cam["height"]),
+                           "realtime": bool(sim["realtime"]), "drop_prob": float(sim["drop_prob"]),
+                           "jitter_ns": int(sim["jitter_ns"]), "seed": int(sim["seed"])}
+        elif source == "oak":
+            spec["oak"] = {"fps": float(cam["fps"]), "width": int(cam["width"]), "height": int(cam["height"])}
+        daemons.append(DaemonSpec("camera", spec, lambda sp: [sys.executable, "-m", "capture.camera_daemon", str(sp)],
+                                  restart=source == "oak"))
+    truth = None
+    if gkind != "none":
+        from capture.glove_link import glove_daemon_spec
+
+        daemons.append(glove_daemon_spec(gkind, gport, cfg, t0_ns, end_ns, motion_spec))
+    if simulated:
+        truth = {"motion": motion_spec, "t0_ns": t0_ns,
+                 "glove_clock": ({"offset_ns": int(sim["glove_offset_ns"]),
+                                  "drift_ppm": float(sim["glove_drift_ppm"]),
+                                  "definition": "device_ns = (host_ns - t0_ns) * (1 + drift_ppm*1e-6) + offset_ns"}
+                                 if gkind == "sim" else {})}
+    return daemons, t0_ns, end_ns, prompts, truth
+
+
+def record(out: Path, cfg: dict) -> int:
+    """Record one session into the new folder ``out``; returns the supervisor's exit code."""
+    daemons, t0, end, prompts, truth = plan(cfg, out)
+    check_out_dir(out)
+    sup = Supervisor(out, cfg, daemons, t0, end, prompts, truth)
+    return sup.run()

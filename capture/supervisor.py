@@ -1,0 +1,286 @@
+"""The recording supervisor: one daemon process per device, prompts, status line, manifest.
+
+Each device daemon writes its own MCAP file, so one device's crash cannot damage
+another's.  The supervisor starts them, shows the prompts (logged as events in
+``supervisor.mcap``), prints a live status line, rewrites ``manifest.json``
+atomically every 2 s, restarts a daemon that died (new file, ``camera-1.mcap``, ...)
+when its device answers again, and on Ctrl-C / SIGTERM / disk full stops every
+daemon so that each finishes its file.  Daemons get SIGTERM if the supervisor
+itself dies (``PR_SET_PDEATHSIG``).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, TextIO
+
+from capture import messages as M
+from capture.mcap_scan import scan
+from capture.mcap_writer import McapDeviceWriter
+from capture.protocol import Prompt
+from capture.session import FORMAT, FORMAT_VERSION, write_manifest
+
+SUPERVISOR_FILE = "supervisor.mcap"
+DISK_WARN_BYTES = 2 * 1024**3
+DISK_STOP_BYTES = 300 * 1024**2
+
+
+def _pdeathsig() -> None:  # runs in the child between fork and exec
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+@dataclass
+class DaemonSpec:
+    """A device daemon: ``argv(file_name, spec_path)`` builds its command line; ``spec`` is the
+    JSON it reads; ``restart`` says whether to start it again after it dies."""
+
+    name: str
+    spec: dict
+    argv: Callable[[Path], list[str]]
+    restart: bool = True
+    files: list[str] = field(default_factory=list)
+    proc: subprocess.Popen | None = None
+    state: str = "pending"
+    restarts: int = 0
+    exit_codes: list[int] = field(default_factory=list)
+    next_restart: float = 0.0
+
+
+class Supervisor:
+    """Run ``daemons`` into ``session`` until ``end_ns`` (host monotonic) or a stop request."""
+
+    def __init__(self, session: Path, config: dict, daemons: list[DaemonSpec], t0_ns: int,
+                 end_ns: int | None, prompts: list[Prompt], ground_truth: dict | None = None,
+                 out: TextIO | None = None, disk_warn_bytes: int = DISK_WARN_BYTES,
+                 disk_stop_bytes: int = DISK_STOP_BYTES, max_restarts: int = 20) -> None:
+        self.session = Path(session)
+        self.config = config
+        self.daemons = daemons
+        self.t0_ns, self.end_ns = t0_ns, end_ns
+        self.prompts = sorted(prompts, key=lambda p: p.t_s)
+        self.ground_truth = ground_truth
+        self.out = out or sys.stderr
+        self.disk_warn, self.disk_stop = disk_warn_bytes, disk_stop_bytes
+        self.max_restarts = max_restarts
+        self.status_dir = self.session / ".status"
+        self.log_dir = self.session / "logs"
+        self._stop_reason: str | None = None
+        self._warned_disk = False
+        self.manifest: dict = {}
+
+    # ------------------------------------------------------------------ helpers
+    def _event(self, kind: str, message: str, **fields) -> None:
+        t = time.monotonic_ns()
+        try:
+            self.writer.write_json(M.TOPIC_EVENTS, M.event(kind, message, **fields), t, t)
+        except (OSError, ValueError) as e:
+            print(f"\nhanddb record: could not log event {kind}: {e}", file=self.out)
+
+    def _say(self, text: str) -> None:
+        print(f"\r\033[K{text}", file=self.out, flush=True)
+
+    def _start(self, d: DaemonSpec) -> None:
+        n = len(d.files)
+        fname = f"{d.name}.mcap" if n == 0 else f"{d.name}-{n}.mcap"
+        d.files.append(fname)
+        spec = dict(d.spec, session=str(self.session), file=fname,
+                    status_file=str(self.status_dir / f"{d.name}.json"))
+        spec_path = self.status_dir / f"{d.name}.spec.json"
+        spec_path.write_text(json.dumps(spec))
+        log = open(self.log_dir / f"{d.name}.log", "ab")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        d.proc = subprocess.Popen(d.argv(spec_path), stdout=log, stderr=subprocess.STDOUT,
+                                  preexec_fn=_pdeathsig, env=env)
+        log.close()
+        d.state = "recording"
+        self._event("daemon_start", f"{d.name} daemon started (pid {d.proc.pid}) -> {fname}",
+                    device=d.name, pid=d.proc.pid, file=fname)
+
+    def _status(self, name: str) -> dict:
+        try:
+            return json.loads((self.status_dir / f"{name}.json").read_text())
+        except (OSError, ValueError):
+            return {}
+
+    def _log_tail(self, name: str, n: int = 400) -> str:
+        try:
+            return (self.log_dir / f"{name}.log").read_bytes()[-n:].decode(errors="replace").strip()
+        except OSError:
+            return ""
+
+    def _write_manifest(self, state: str, final: bool = False) -> None:
+        devices = {}
+        for d in self.daemons:
+            entry = {"files": list(d.files), "state": d.state, "restarts": d.restarts,
+                     "exit_codes": list(d.exit_codes), "status": self._status(d.name),
+                     "source": d.spec.get("source", d.spec.get("kind", ""))}
+            if final:
+                entry["file_info"] = {}
+                for f in d.files:
+                    p = self.session / f
+                    if p.exists():
+                        rep = scan(p)
+                        entry["file_info"][f] = {"bytes": rep.size, "finished": rep.finished,
+                                                 "messages": rep.messages, "per_topic": rep.per_topic,
+                                                 "error": rep.error}
+            devices[d.name] = entry
+        self.manifest.update(state=state, devices=devices, updated_unix_ns=time.time_ns(),
+                             updated_monotonic_ns=time.monotonic_ns(), stop_reason=self._stop_reason)
+        write_manifest(self.session, self.manifest)
+
+    # ------------------------------------------------------------------ main loop
+    def request_stop(self, reason: str) -> None:
+        if self._stop_reason is None:
+            self._stop_reason = reason
+
+    def run(self) -> int:
+        from handdb import __version__
+
+        self.status_dir.mkdir(parents=True, exist_ok=True)
+        self.log_dir.mkdir(exist_ok=True)
+        self.manifest = {"format": FORMAT, "format_version": FORMAT_VERSION, "handdb_version": __version__,
+                         "created_unix_ns": time.time_ns(), "t0_ns": self.t0_ns, "end_ns": self.end_ns,
+                         "config": self.config, "supervisor_file": SUPERVISOR_FILE,
+                         "prompts": [p.__dict__ for p in self.prompts]}
+        if self.ground_truth:
+            self.manifest["ground_truth"] = self.ground_truth
+        (self.session / "config.json").write_text(json.dumps(self.config, indent=1, sort_keys=True))
+        meta = {"rig": {"config_json": json.dumps(self.config)}, "session": {"t0_ns": str(self.t0_ns)}}
+        if self.ground_truth:
+            meta["ground_truth"] = {"json": json.dumps(self.ground_truth)}
+        self.writer = McapDeviceWriter(self.session / SUPERVISOR_FILE, "supervisor", meta)
+        self._write_manifest("starting")
+        old = {s: signal.signal(s, lambda *_: self.request_stop("signal")) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            for d in self.daemons:
+                self._start(d)
+            self._event("start", "recording started", t0_ns=self.t0_ns, end_ns=self.end_ns)
+            self._write_manifest("recording")
+            self._loop()
+        finally:
+            self._shutdown()
+            for s, h in old.items():
+                signal.signal(s, h)
+        bad = [d for d in self.daemons if d.state == "failed"]
+        return 1 if bad else 0
+
+    def _loop(self) -> None:
+        next_prompt, last_manifest, last_line = 0, time.monotonic(), 0.0
+        while self._stop_reason is None:
+            now_ns = time.monotonic_ns()
+            t_rel = (now_ns - self.t0_ns) / 1e9
+            while next_prompt < len(self.prompts) and self.prompts[next_prompt].t_s <= t_rel:
+                p = self.prompts[next_prompt]
+                self._say(f">>> {p.text}")
+                self._event("prompt", p.text, label=p.label, t_start_s=p.t_s, t_end_s=p.t_end_s,
+                            t_start_ns=self.t0_ns + int(p.t_s * 1e9), t_end_ns=self.t0_ns + int(p.t_end_s * 1e9))
+                next_prompt += 1
+            self._check_daemons()
+            if self.end_ns is not None and now_ns >= self.end_ns:
+                if all(d.proc is None or d.proc.poll() is not None for d in self.daemons):
+                    self.request_stop("duration reached")
+                elif now_ns >= self.end_ns + 15e9:
+                    self.request_stop("duration reached (daemons did not stop by themselves)")
+            elif all(d.state in ("finished", "failed") for d in self.daemons):
+                self.request_stop("every daemon ended")
+            self._check_disk()
+            mono = time.monotonic()
+            if mono - last_line >= 0.5:
+                self._status_line(t_rel)
+                last_line = mono
+            if mono - last_manifest >= 2.0:
+                self._write_manifest("recording")
+                last_manifest = mono
+            time.sleep(0.05)
+
+    def _check_daemons(self) -> None:
+        for d in self.daemons:
+            if d.proc is None:
+                if d.state == "died" and time.monotonic() >= d.next_restart:
+                    d.restarts += 1
+                    self._event("restart", f"restarting {d.name} daemon (attempt {d.restarts})", device=d.name)
+                    self._start(d)
+                continue
+            code = d.proc.poll()
+            if code is None:
+                continue
+            d.exit_codes.append(code)
+            d.proc = None
+            ending = self.end_ns is not None and time.monotonic_ns() >= self.end_ns - 2e8
+            if code == 0:
+                d.state = "finished"
+                self._event("daemon_exit", f"{d.name} daemon finished", device=d.name, code=code)
+                continue
+            tail = self._log_tail(d.name).splitlines()[-1:] or [""]
+            self._say(f"!!! {d.name} daemon died (exit {code}): {tail[0]}")
+            self._event("daemon_died", f"{d.name} daemon died (exit {code}): {tail[0]}", device=d.name, code=code)
+            if code == 5:
+                self.request_stop("disk full")
+                d.state = "failed"
+            elif d.restart and not ending and d.restarts < self.max_restarts:
+                d.state = "died"
+                d.next_restart = time.monotonic() + min(2.0 * (d.restarts + 1), 10.0)
+            else:
+                d.state = "failed"
+
+    def _check_disk(self) -> None:
+        free = shutil.disk_usage(self.session).free
+        if free < self.disk_stop:
+            self._say(f"!!! disk almost full ({free / 1e6:.0f} MB free): stopping cleanly")
+            self._event("disk_full", f"{free} bytes free: stopping", free_bytes=free)
+            self.request_stop("disk full")
+        elif free < self.disk_warn and not self._warned_disk:
+            self._warned_disk = True
+            self._say(f"!!! warning: only {free / 1e9:.1f} GB free on {self.session}")
+            self._event("disk_warning", f"{free} bytes free", free_bytes=free)
+
+    def _status_line(self, t_rel: float) -> None:
+        parts = [f"t={t_rel:6.1f}s"]
+        total = 0
+        for d in self.daemons:
+            s = self._status(d.name)
+            total += s.get("bytes", 0)
+            rate = s.get("fps", s.get("rate_hz", 0.0))
+            parts.append(f"{d.name}[{d.state}] {rate:5.1f}/s drops {s.get('drops', 0)} "
+                         f"q {s.get('queue', 0)}")
+        elapsed = max(t_rel, 1e-3)
+        free = shutil.disk_usage(self.session).free
+        parts.append(f"{total / 1e6 / elapsed:5.1f} MB/s  free {free / 1e9:.1f} GB")
+        print("\r\033[K" + " | ".join(parts), end="", file=self.out, flush=True)
+
+    def _shutdown(self) -> None:
+        for d in self.daemons:
+            if d.proc is not None and d.proc.poll() is None:
+                d.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + 15.0
+        for d in self.daemons:
+            if d.proc is None:
+                continue
+            try:
+                code = d.proc.wait(timeout=max(deadline - time.monotonic(), 0.1))
+            except subprocess.TimeoutExpired:
+                d.proc.kill()
+                code = d.proc.wait()
+                self._event("daemon_killed", f"{d.name} did not stop in 15 s; killed", device=d.name)
+            d.exit_codes.append(code)
+            d.state = "finished" if code == 0 else "failed"
+            d.proc = None
+        self._event("stop", f"recording stopped: {self._stop_reason}", reason=self._stop_reason)
+        print("", file=self.out)
+        try:
+            self.writer.close()
+        except OSError as e:
+            self._say(f"!!! could not finish {SUPERVISOR_FILE}: {e}")
+        self._write_manifest("finished", final=True)
