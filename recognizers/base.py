@@ -60,10 +60,22 @@ class Recognizer(ABC):
         """The parameters that made this recognizer, for results.json."""
         return {}
 
+    def set_task(self, task: str) -> None:
+        """Called by the harness before ``fit`` with "classify" or "regress"; methods whose
+        parameters depend on the task (SIG's abduction weight) override it."""
+        if task not in self.tasks:
+            raise ValueError(f"method {self.name!r} does not support task {task!r} (supports: {', '.join(self.tasks)})")
+        self.task = task
+
+    def info(self) -> dict:
+        """Facts gathered while fitting/predicting (entries skipped, memory, ...), for results.json."""
+        return {}
+
 
 _REGISTRY: dict[str, Callable[..., Recognizer]] = {}
 # modules that register methods when imported; absent ones are skipped
-_PROVIDERS = ("recognizers.sig.methods", "recognizers.src.methods", "recognizers.baselines")
+_PROVIDERS = ("recognizers.sig.methods", "recognizers.src.methods", "recognizers.baselines",
+              "recognizers.thumbnn")
 
 
 def register_method(name: str, factory: Callable[..., Recognizer]) -> None:

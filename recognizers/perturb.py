@@ -1,0 +1,150 @@
+"""Perturbations of test frames for the robustness suite (``handdb bench --perturb``).
+
+A spec such as ``rotate:0-90,scale:0.7-1.3,noise:4,occlude:0.3`` expands into
+levels per kind; each level is applied to every test sample, depth and colour
+consistently (the same warp, the same occluder):
+
+- ``rotate:A-B``  in-plane rotation about the hand centre, degrees (A..B in 4 steps of 30 for 0-90);
+- ``scale:A-B``   zoom about the hand centre by s (5 levels); depth is divided by s, as
+  if the hand had moved closer, so the image and the depth agree;
+- ``noise:S``     Gaussian depth noise of S mm on valid pixels, and S grey levels on colour;
+- ``occlude:F``   a block covering a fraction F of the hand's bounding box loses its
+  depth (0) and turns grey in colour.
+
+The hand centre is the centre of the nearest silhouette's inscribed circle
+(``dbtools.silhouette``), or the image centre if there is none.  Each level is
+deterministic (seeded by the sample id).
+"""
+
+from __future__ import annotations
+
+import copy
+import zlib
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from dbtools.errors import UserError
+from dbtools.silhouette import SegmentationError, inscribed_circle, nearest_silhouette
+
+KINDS = ("rotate", "scale", "noise", "occlude")
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    kind: str
+    level: float
+
+    @property
+    def name(self) -> str:
+        return f"{self.kind}:{self.level:g}"
+
+
+def _range(kind: str, text: str, n: int) -> list[float]:
+    try:
+        if "-" in text.lstrip("-"):
+            a, b = (float(x) for x in text.split("-", 1))
+            return [float(v) for v in np.linspace(a, b, n)]
+        return [float(text)]
+    except ValueError:
+        raise UserError(f"--perturb {kind}:{text}: expected a number or a range A-B") from None
+
+
+def parse_perturb(spec: str) -> list[Perturbation]:
+    """Expand a spec into its levels; the unperturbed baseline is always first."""
+    out = [Perturbation("none", 0.0)]
+    for part in filter(None, (p.strip() for p in spec.split(","))):
+        kind, _, arg = part.partition(":")
+        if kind not in KINDS or not arg:
+            raise UserError(f"--perturb {part!r}: expected KIND:ARG with KIND one of {', '.join(KINDS)}")
+        if kind == "rotate":
+            levels = _range(kind, arg, 4)
+        elif kind == "scale":
+            levels = _range(kind, arg, 5)
+        else:
+            levels = _range(kind, arg, 1)
+            if levels[0] < 0 or (kind == "occlude" and levels[0] >= 1):
+                raise UserError(f"--perturb {part!r}: {kind} must be >= 0" + (" and < 1" if kind == "occlude" else ""))
+        out += [Perturbation(kind, v) for v in levels]
+    return out
+
+
+def _centre(depth_m: np.ndarray) -> tuple[float, float, np.ndarray | None]:
+    try:
+        mask = nearest_silhouette(depth_m)
+        cx, cy, _ = inscribed_circle(mask)
+        return cx, cy, mask
+    except SegmentationError:
+        h, w = depth_m.shape
+        return (w - 1) / 2, (h - 1) / 2, None
+
+
+def _warp(img: np.ndarray, m: np.ndarray, size: tuple[int, int], nearest: bool, border) -> np.ndarray:
+    flags = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
+    return cv2.warpAffine(img, m, size, flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=border)
+
+
+def perturb_arrays(depth_m: np.ndarray, color: np.ndarray | None, p: Perturbation,
+                   seed: int = 0) -> tuple[np.ndarray, np.ndarray | None]:
+    """Apply one perturbation to a depth image (metres) and its registered colour image."""
+    if p.kind == "none":
+        return depth_m, color
+    depth = np.asarray(depth_m, np.float32)
+    h, w = depth.shape
+    rng = np.random.default_rng(seed)
+    if p.kind in ("rotate", "scale"):
+        cx, cy, _ = _centre(depth)
+        angle, s = (p.level, 1.0) if p.kind == "rotate" else (0.0, p.level)
+        m = cv2.getRotationMatrix2D((cx, cy), angle, s)
+        valid = depth[depth > 0]
+        bg = float(valid.max()) if valid.size else 0.0  # fill with the far background
+        d = _warp(depth, m, (w, h), True, bg) / s
+        c = None
+        if color is not None:
+            mc = m.copy()
+            if color.shape[:2] != depth.shape:  # registered by the crop: scale the centre
+                sx, sy = color.shape[1] / w, color.shape[0] / h
+                mc = cv2.getRotationMatrix2D((cx * sx, cy * sy), angle, s)
+            c = _warp(color, mc, (color.shape[1], color.shape[0]), False, (0, 0, 0))
+        return d.astype(np.float32), c
+    if p.kind == "noise":
+        d = depth + (depth > 0) * rng.normal(0, p.level * 1e-3, depth.shape).astype(np.float32)
+        d = np.where(depth > 0, np.maximum(d, 1e-3), 0).astype(np.float32)
+        c = None
+        if color is not None:
+            c = np.clip(color + rng.normal(0, p.level, color.shape), 0, 255).astype(np.uint8)
+        return d, c
+    if p.kind == "occlude":
+        _, _, mask = _centre(depth)
+        ys, xs = np.nonzero(mask) if mask is not None else (np.array([0, h - 1]), np.array([0, w - 1]))
+        x0, x1, y0, y1 = xs.min(), xs.max() + 1, ys.min(), ys.max() + 1
+        side = np.sqrt(p.level)
+        bw, bh = max(1, int(round((x1 - x0) * side))), max(1, int(round((y1 - y0) * side)))
+        ox = int(rng.integers(x0, max(x0 + 1, x1 - bw + 1)))
+        oy = int(rng.integers(y0, max(y0 + 1, y1 - bh + 1)))
+        d = depth.copy()
+        d[oy : oy + bh, ox : ox + bw] = 0
+        c = None
+        if color is not None:
+            c = color.copy()
+            sx, sy = color.shape[1] / w, color.shape[0] / h
+            c[int(oy * sy) : int((oy + bh) * sy), int(ox * sx) : int((ox + bw) * sx)] = 128
+        return d, c
+    raise ValueError(f"unknown perturbation {p.kind!r}")
+
+
+def perturb_sample(sample, p: Perturbation):
+    """A shallow copy of a database ``Sample`` whose depth and colour carry the perturbation."""
+    if p.kind == "none":
+        return sample
+    depth = sample.depth_m
+    if depth is None:
+        return sample
+    seed = zlib.crc32(f"{sample.id}|{p.name}".encode())
+    d, c = perturb_arrays(depth, sample.color, p, seed)
+    out = copy.copy(sample)
+    out.__dict__["depth_m"] = d  # the cached_property slots of Sample
+    out.__dict__["color"] = c
+    out.__dict__["mask"] = None  # a stored mask no longer matches the perturbed frame
+    return out
