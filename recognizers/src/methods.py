@@ -1,0 +1,166 @@
+"""The Xu et al. methods of ``handdb bench``: SRC with joint / BoF-only / Fourier-only features
+(the paper's Fig. 8) and the Table I baselines with the same features.
+
+========== =========================== ===========================
+name       classifier                  feature (m = 60)
+========== =========================== ===========================
+src        SRC (K-SVD dictionary)      joint, q/m = 0.6 (p=24, q=36)
+src-bof    SRC (K-SVD dictionary)      BoF-SIFT only (q = 60)
+src-fourier SRC (K-SVD dictionary)     contour Fourier only (p = 60)
+nn-joint   nearest neighbour           joint
+ns-joint   nearest subspace            joint
+svm-bof    linear SVM                  BoF-SIFT only
+svm-joint  linear SVM                  joint
+========== =========================== ===========================
+
+Every option of ``XuRecognizer`` can be passed through ``make_method(name, **options)``.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+
+import numpy as np
+
+from recognizers.base import FrameError, Prediction, Recognizer, register_method
+from recognizers.src.bof import Codebook
+from recognizers.src.classifiers import LinearSVM, NearestNeighbour, NearestSubspace, SRCClassifier
+from recognizers.src.features import FeatureExtractor, RawFeatures, joint_vector, split_length
+
+__all__ = ["XuRecognizer"]
+
+_CACHE: dict[tuple, RawFeatures] = {}
+_CACHE_MAX = 30000
+
+
+def _cache_key(sample, fx: FeatureExtractor) -> tuple | None:
+    fp = getattr(sample, "frame_path", None)
+    if fp is None:
+        return None
+    try:
+        d, c = fp("depth"), fp("color") if fx.use_color else None
+    except (KeyError, TypeError):
+        return None
+    if d is None:
+        return None
+    return (str(d), str(c), tuple(sorted(fx.params().items())), fx.use_color)
+
+
+def raw_features_cached(sample, fx: FeatureExtractor) -> RawFeatures:
+    """Raw features of a database sample, memoised per frame file and extractor settings."""
+    key = _cache_key(sample, fx)
+    if key is not None and key in _CACHE:
+        return _CACHE[key]
+    raw = fx.raw_sample(sample)
+    if key is not None:
+        if len(_CACHE) >= _CACHE_MAX:
+            _CACHE.clear()
+        _CACHE[key] = raw
+    return raw
+
+
+class XuRecognizer(Recognizer):
+    """Xu et al. (2012) posture classifier.
+
+    Parameters
+    ----------
+    classifier : "src", "nn", "ns" or "svm".
+    m : joint feature length p + q.
+    bof_ratio : q / m (1 = BoF-SIFT only, 0 = Fourier only).
+    segment : "nearest" (crops) or "whole-frame" (full frames), see ``features``.
+    lam : SRC lasso weight.
+    ksvd_atoms : SRC atoms per class after K-SVD (0 = the raw training samples).
+    ns_rank : nearest-subspace dimension.
+    svm_c : linear SVM C.
+    min_keypoints : fewer SIFT keypoints is a frame error.
+    seed : codebook / K-SVD seed.
+    """
+
+    tasks = ("classify",)
+
+    def __init__(self, name: str = "src", classifier: str = "src", m: int = 60, bof_ratio: float = 0.6,
+                 segment: str = "nearest", lam: float = 0.01, ksvd_atoms: int = 30,
+                 ns_rank: int = 8, svm_c: float = 10.0, min_keypoints: int = 3, seed: int = 0,
+                 tau_m: float = 0.25) -> None:
+        if classifier not in ("src", "nn", "ns", "svm"):
+            raise ValueError(f"classifier must be src, nn, ns or svm, got {classifier!r}")
+        self.name = name
+        self.classifier = classifier
+        self.m = int(m)
+        self.bof_ratio = float(bof_ratio)
+        self.p, self.q = split_length(self.m, self.bof_ratio)
+        self.lam, self.ksvd_atoms, self.ns_rank, self.svm_c = float(lam), int(ksvd_atoms), int(ns_rank), float(svm_c)
+        self.seed = int(seed)
+        self.fx = FeatureExtractor(p_max=max(self.p, 60), use_color=self.q > 0, segment=segment,
+                                   min_keypoints=min_keypoints, tau_m=tau_m)
+        self.skipped: Counter = Counter()
+
+    def params(self) -> dict:
+        return {"classifier": self.classifier, "m": self.m, "p": self.p, "q": self.q,
+                "bof_ratio": self.bof_ratio, "lam": self.lam, "ksvd_atoms": self.ksvd_atoms,
+                "ns_rank": self.ns_rank, "svm_c": self.svm_c, "seed": self.seed,
+                "features": self.fx.params(), "train_skipped": dict(self.skipped),
+                "n_train": getattr(self, "n_train", 0)}
+
+    def _make_classifier(self):
+        if self.classifier == "src":
+            return SRCClassifier(self.lam, self.ksvd_atoms or None, seed=self.seed)
+        if self.classifier == "nn":
+            return NearestNeighbour()
+        if self.classifier == "ns":
+            return NearestSubspace(self.ns_rank)
+        return LinearSVM(self.svm_c)
+
+    def fit_raw(self, raws: list[RawFeatures], labels: list[str]) -> "XuRecognizer":
+        """Fit on precomputed raw features (used by ``fit`` and by the Fig. 9 sweep)."""
+        if not raws:
+            raise ValueError("no usable training sample")
+        self.classes = sorted(set(labels))
+        cls = {c: i for i, c in enumerate(self.classes)}
+        self.codebook = None
+        if self.q > 0:
+            self.codebook = Codebook(self.q, seed=self.seed).fit([r.sift for r in raws])
+        X = np.stack([joint_vector(r, self.p, self.codebook) for r in raws])
+        y = np.array([cls[c] for c in labels])
+        self.model = self._make_classifier().fit(X, y)
+        self.n_train = len(raws)
+        return self
+
+    def fit(self, db) -> "XuRecognizer":
+        raws, labels = [], []
+        self.skipped = Counter()
+        for s in db:
+            if s.label is None:
+                self.skipped["no label"] += 1
+                continue
+            try:
+                raws.append(raw_features_cached(s, self.fx))
+                labels.append(str(s.label))
+            except FrameError as e:
+                self.skipped[str(e).split(" (")[0]] += 1
+        return self.fit_raw(raws, labels)
+
+    def predict_raw(self, raw: RawFeatures) -> Prediction:
+        v = joint_vector(raw, self.p, self.codebook)
+        k, scores = self.model.predict_one(v)
+        return Prediction(label=self.classes[k], distances=[float(scores[k])])
+
+    def predict_one(self, sample) -> Prediction:
+        if not hasattr(self, "model"):
+            raise RuntimeError(f"{self.name}: predict before fit")
+        return self.predict_raw(raw_features_cached(sample, self.fx))
+
+
+def _factory(name: str, classifier: str, bof_ratio: float):
+    def make(**options) -> XuRecognizer:
+        kw = {"classifier": classifier, "bof_ratio": bof_ratio}
+        kw.update(options)
+        return XuRecognizer(name=name, **kw)
+
+    return make
+
+
+for _name, _clf, _ratio in (("src", "src", 0.6), ("src-bof", "src", 1.0), ("src-fourier", "src", 0.0),
+                            ("nn-joint", "nn", 0.6), ("ns-joint", "ns", 0.6),
+                            ("svm-bof", "svm", 1.0), ("svm-joint", "svm", 0.6)):
+    register_method(_name, _factory(_name, _clf, _ratio))
