@@ -1,0 +1,251 @@
+"""The benchmark harness: fit registered methods on one database, predict on another, score.
+
+``run_benchmark`` writes into an output folder:
+- ``results.json``: one key per method name (accuracy as a fraction, per-class numbers,
+  fingertip/joint errors in mm, timings, parameters, frame-error counts) and ``_run``
+  (databases, task, versions);
+- ``report.md``: the comparison table and per-class numbers;
+- ``confusion_<method>.png`` (classification) and ``fingertip_errors.png`` (regression, one
+  box per method and per best-of-k variant, like the SIG paper's Fig. 4);
+- ``predictions_<method>.csv``: one row per query.
+
+The query loop is ``serial_executor``; any callable ``executor(recognizer, samples, desc)``
+returning ``[(Prediction, seconds), ...]`` in sample order can replace it (e.g. a Dask one).
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Callable, Iterable, Sequence
+
+import numpy as np
+
+from dbtools.errors import UserError
+from recognizers.base import FrameError, Prediction, make_method
+from recognizers.metrics import (
+    classification_scores,
+    confusion_matrix,
+    regression_errors,
+    timing_summary,
+)
+
+__all__ = ["predict_timed", "serial_executor", "run_benchmark", "Executor"]
+
+Executor = Callable[..., list]
+
+
+def predict_timed(rec, sample) -> tuple[Prediction, float]:
+    """One query: (prediction, seconds). Any failure becomes ``Prediction(error=...)``."""
+    t0 = time.perf_counter()
+    try:
+        pred = rec.predict_one(sample)
+    except FrameError as e:
+        pred = Prediction(error=str(e) or "frame error")
+    except UserError as e:  # unreadable frame file
+        pred = Prediction(error=f"data: {e}")
+    except Exception as e:  # noqa: BLE001 - a bug in one method must not end the run; it is reported
+        pred = Prediction(error=f"unexpected {type(e).__name__}: {e}")
+    dt = time.perf_counter() - t0
+    sample.__dict__.pop("depth_m", None)  # frames are re-read on demand; do not hold them all
+    sample.__dict__.pop("color", None)
+    sample.__dict__.pop("mask", None)
+    return pred, dt
+
+
+def serial_executor(rec, samples: Iterable, desc: str = "", total: int | None = None
+                    ) -> list[tuple[Prediction, float]]:
+    """Predict every sample in order with a progress bar (shown on a terminal)."""
+    from tqdm import tqdm
+
+    return [predict_timed(rec, s) for s in tqdm(samples, total=total, desc=desc, unit="query",
+                                                disable=None)]
+
+
+def _reason(msg: str) -> str:
+    """Group error messages by their stem: the text before the first ':', numbers replaced by #."""
+    import re
+
+    stem = re.sub(r"\d+(\.\d+)?", "#", msg.split(":")[0].strip())
+    return stem[:80] or "error"
+
+
+def _versions() -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for pkg in ("handdb", "numpy", "scipy", "numba", "opencv-python-headless", "scikit-learn"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            pass
+    return out
+
+
+def _stats(a: np.ndarray) -> dict:
+    a = np.asarray(a, float)
+    a = a[np.isfinite(a)]
+    if not a.size:
+        return {"n": 0}
+    return {"n": int(a.size), "mean": float(a.mean()), "median": float(np.median(a)),
+            "p95": float(np.percentile(a, 95)), "std": float(a.std())}
+
+
+def _db_info(db) -> dict:
+    return {"path": str(getattr(db, "root", "")), "n": len(db),
+            "sources": list(getattr(db, "sources", []) or [])}
+
+
+def run_benchmark(train_db, test_db, methods: Sequence[str], task: str, out: str | Path, *,
+                  executor: Executor | None = None, method_options: dict | None = None,
+                  best_of: int = 5, log: Callable[[str], None] = print) -> dict:
+    """Fit each method on ``train_db``, predict ``test_db``, write the report folder.
+
+    Parameters
+    ----------
+    train_db, test_db : dbtools.database.Database (or views)
+    methods : method names (``recognizers.base.method_names()``)
+    task : "classify" or "regress"
+    out : output folder (created)
+    executor : replaces ``serial_executor`` for the query loop
+    method_options : {name: {option: value}} passed to the method factories
+    best_of : k of the best-of-k pose score (the paper's SIG5)
+
+    Returns
+    -------
+    The results dict written to ``results.json``.
+    """
+    from recognizers.plots import plot_confusion, plot_error_boxes
+
+    if task not in ("classify", "regress"):
+        raise UserError(f"--task must be classify or regress, got {task!r}")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    executor = executor or serial_executor
+    method_options = method_options or {}
+    test_ids = list(test_db.ids)
+    truth_labels = list(test_db.labels) if test_db.labels is not None else [None] * len(test_db)
+    truth_poses = np.asarray(test_db.poses, np.float64)
+    train_pose = dict(zip(train_db.ids, np.asarray(train_db.poses, np.float64)))
+    has_labels = any(t is not None for t in truth_labels)
+    if task == "classify" and not has_labels:
+        raise UserError(f"{getattr(test_db, 'root', 'test database')}: no labels to classify")
+    if task == "regress" and not np.all(np.isfinite(truth_poses[:, 6:]), 1).any():
+        raise UserError(f"{getattr(test_db, 'root', 'test database')}: no ground-truth poses to regress")
+
+    results: dict = {"_run": {"task": task, "train": _db_info(train_db), "test": _db_info(test_db),
+                              "methods": list(methods), "versions": _versions(),
+                              "started": time.strftime("%Y-%m-%dT%H:%M:%S")}}
+    tip_boxes: dict[str, np.ndarray] = {}
+    for name in methods:
+        rec = make_method(name, **method_options.get(name, {}))
+        rec.set_task(task)
+        r: dict = {"method": name, "task": task}
+        t0 = time.perf_counter()
+        try:
+            rec.fit(train_db)
+        except FrameError as e:
+            r["fit_error"] = str(e)
+            results[name] = r
+            log(f"{name}: fit failed: {e}")
+            continue
+        r["fit_s"] = time.perf_counter() - t0
+        pairs = executor(rec, iter(test_db), desc=name, total=len(test_db))
+        preds = [p for p, _ in pairs]
+        secs = [s for p, s in pairs if p.error is None]
+        reasons = Counter(_reason(p.error) for p in preds if p.error is not None)
+        r["n_queries"] = len(preds)
+        r["errors"] = {"count": int(sum(reasons.values())), "reasons": dict(reasons)}
+        r["timings"] = {"fit_s": r.pop("fit_s"), "query": timing_summary(secs)}
+        if has_labels:
+            pl = [p.label if p.error is None else None for p in preds]
+            sc = classification_scores(truth_labels, pl)
+            r.update(accuracy=sc["accuracy"], accuracy_answered=sc["accuracy_answered"],
+                     n_labelled=sc["n"], per_class=sc["per_class"])
+            cm, labels = confusion_matrix(truth_labels, pl)
+            r["confusion"] = {"labels": labels, "matrix": cm.tolist()}
+            if task == "classify":
+                png = plot_confusion(cm, labels, out / f"confusion_{name}.png", title=name)
+                r["confusion_png"] = png.name
+        if task == "regress":
+            pp = np.array([p.pose if (p.error is None and p.pose is not None) else np.full(27, np.nan)
+                           for p in preds], np.float64)
+            err = regression_errors(truth_poses, pp)
+            r["fingertip_mm"] = _stats(err["fingertip_mm"])
+            r["joint_mm"] = _stats(err["joint_mm"])
+            tip_boxes[name] = err["fingertip_mm"]
+            best = _best_of(preds, truth_poses, train_pose, best_of)
+            if best is not None:
+                r[f"fingertip_best_of_{best_of}_mm"] = _stats(best)
+                tip_boxes[f"{name} (best of {best_of})"] = best
+            if has_labels:
+                r["per_class_fingertip_mm"] = {
+                    lab: _stats(err["fingertip_mm"][[t == lab for t in truth_labels]])
+                    for lab in sorted({t for t in truth_labels if t is not None})}
+        r["params"] = rec.params()
+        r["info"] = rec.info()
+        _write_predictions(out / f"predictions_{name}.csv", test_ids, truth_labels, preds, pairs)
+        results[name] = r
+        log(_one_line(name, r))
+    if task == "regress" and tip_boxes:
+        plot_error_boxes(tip_boxes, out / "fingertip_errors.png", title="fingertip error per query")
+        results["_run"]["fingertip_png"] = "fingertip_errors.png"
+    results["_run"]["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+    (out / "results.json").write_text(json.dumps(results, indent=2, default=_json_default))
+    from recognizers.report import write_report
+
+    write_report(results, out / "report.md")
+    return results
+
+
+def _best_of(preds, truth_poses, train_pose, k) -> np.ndarray | None:
+    if not any(len(p.neighbours) > 1 for p in preds if p.error is None):
+        return None
+    out = np.full(len(preds), np.nan)
+    for i, p in enumerate(preds):
+        if p.error is not None or not p.neighbours:
+            continue
+        cand = np.array([train_pose[n] for n in p.neighbours[:k] if n in train_pose])
+        if not len(cand):
+            continue
+        e = regression_errors(np.repeat(truth_poses[i:i + 1], len(cand), 0), cand)["fingertip_mm"]
+        if np.isfinite(e).any():
+            out[i] = np.nanmin(e)
+    return out
+
+
+def _one_line(name: str, r: dict) -> str:
+    parts = [name]
+    if "accuracy" in r:
+        parts.append(f"accuracy {r['accuracy']:.1%}")
+    if "fingertip_mm" in r and r["fingertip_mm"].get("n"):
+        parts.append(f"fingertip {r['fingertip_mm']['mean']:.1f} mm")
+    q = r["timings"]["query"]
+    if q.get("n"):
+        parts.append(f"query {q['median_ms']:.2f} ms (p95 {q['p95_ms']:.2f})")
+    parts.append(f"errors {r['errors']['count']}")
+    return ", ".join(parts)
+
+
+def _write_predictions(path: Path, ids, labels, preds, pairs) -> None:
+    import csv
+
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["id", "label", "predicted", "error", "ms", "neighbours", "distances"])
+        for i, (p, (_, s)) in enumerate(zip(preds, pairs)):
+            w.writerow([ids[i], labels[i], p.label, p.error or "", f"{s * 1e3:.3f}",
+                        " ".join(p.neighbours), " ".join(f"{d:.5g}" for d in p.distances)])
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)

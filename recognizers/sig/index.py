@@ -1,0 +1,95 @@
+"""A packed database of signatures with the indexing speed-ups of SIG section 6.
+
+Speed-ups (each switchable):
+- clustering by the number of segments whose persistence exceeds ``cluster_pers``
+  (a query is matched only against entries whose count is within ``cluster_tol``);
+- a threshold ``centroid_max`` on the distance between signature centroids
+  (w-weighted mean peak angle, turns from the wrist): entries farther away are
+  not compared with the EMD.
+If the speed-ups leave fewer than ``k`` candidates, the search falls back to
+the whole database, so that a query always gets ``k`` answers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .emd import EmdParams, batch_distances
+from .signature import PERS, PHI_M, W
+
+__all__ = ["IndexParams", "SignatureIndex"]
+
+
+@dataclass(frozen=True)
+class IndexParams:
+    speedups: bool = True
+    cluster: bool = True
+    cluster_pers: float = 0.5  #: radii
+    cluster_tol: int = 0  #: segments
+    centroid: bool = True
+    centroid_max: float = 0.1  #: turns
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _centroid(sig: np.ndarray) -> float:
+    w = sig[:, W].sum()
+    return float((sig[:, W] * sig[:, PHI_M]).sum() / w) if w > 0 else 0.5
+
+
+class SignatureIndex:
+    """Signatures of N database entries, stacked: entry e is ``data[offsets[e]:offsets[e+1]]``."""
+
+    def __init__(self, sigs: list[np.ndarray], params: IndexParams = IndexParams()) -> None:
+        self.params = params
+        sizes = np.array([len(s) for s in sigs], np.int64)
+        self.offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        self.data = (np.ascontiguousarray(np.concatenate(sigs, 0), np.float64) if sigs
+                     else np.zeros((0, 7)))
+        self.centroids = np.array([_centroid(s) for s in sigs], np.float64)
+        self.keys = np.array([self.key(s) for s in sigs], np.int64)
+        self._all = np.arange(len(sigs), dtype=np.int64)
+
+    def __len__(self) -> int:
+        return int(self.offsets.size - 1)
+
+    def key(self, sig: np.ndarray) -> int:
+        return int(np.count_nonzero(sig[:, PERS] > self.params.cluster_pers))
+
+    def nbytes(self) -> int:
+        """Memory held by the packed signatures and their index arrays."""
+        return int(self.data.nbytes + self.offsets.nbytes + self.centroids.nbytes
+                   + self.keys.nbytes + self._all.nbytes)
+
+    def candidates(self, q: np.ndarray, k: int = 1) -> np.ndarray:
+        """Entry indices to compare with query ``q`` under the active speed-ups."""
+        p = self.params
+        if not p.speedups or len(self) == 0:
+            return self._all
+        keep = np.ones(len(self), bool)
+        if p.cluster:
+            keep &= np.abs(self.keys - self.key(q)) <= p.cluster_tol
+        if p.centroid and len(q):
+            keep &= np.abs(self.centroids - _centroid(q)) <= p.centroid_max
+        cand = self._all[keep]
+        if cand.size < k:
+            return self._all
+        return cand
+
+    def query(self, q: np.ndarray, k: int = 5, emd: EmdParams = EmdParams()
+              ) -> tuple[np.ndarray, np.ndarray, int]:
+        """The k nearest entries of query signature ``q``.
+
+        Returns
+        -------
+        (indices (k,), distances (k,), number of EMDs computed)
+        """
+        cand = self.candidates(q, k)
+        d = batch_distances(q, self.data, self.offsets, cand, emd)
+        kk = min(k, d.size)
+        part = np.argpartition(d, kk - 1)[:kk] if kk < d.size else np.arange(d.size)
+        part = part[np.lexsort((cand[part], d[part]))]
+        return cand[part], d[part], int(cand.size)

@@ -1,0 +1,230 @@
+"""Silhouette signatures (SIG paper, section 5): depth frame -> list of boundary segments.
+
+Pipeline, every stage kept in ``SigResult`` for the debug view:
+silhouette (``dbtools.silhouette``) -> inscribed circle -> boundary + polar
+coordinates -> Algorithm 1 -> segments (φa, φb, φm, ρm, π, w) -> the arm (largest
+w) removed, the wrist (middle of the arm segment) used as φ = 0, segments whose
+peak lies within 0.2 of the wrist removed.
+
+Cropped images: where the forearm leaves the frame, the boundary runs along the
+image border. That straight cut is not a silhouette feature (its two corners
+would become two local maxima and split the arm), so its pixels are given the
+largest radius of the cut: the cut becomes one plateau and one arm segment.
+When the longest cut is at least ``min_arm_cut`` radii long, the segment holding
+it is the arm (the largest-w rule would pick two fingers cut by the top of a
+tight crop instead) and the wrist is the middle of the cut; otherwise the
+paper's rule (largest w) applies.
+
+A signature is a float64 array (k, 7) with the columns ``SIG_COLUMNS``; φ are
+fractions of a turn measured from the wrist, ρm and π in radii, w in turn·radii,
+z (depth-aware variant only) in mm relative to the palm (negative = nearer).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from dbtools.silhouette import (
+    SegmentationError,
+    depth_to_metres,
+    inscribed_circle,
+    nearest_silhouette,
+)
+from recognizers.base import FrameError
+
+from .boundary import Boundary, circ_diff, trace_boundary
+from .persistence import segment_boundary, segments_from_labels
+
+__all__ = ["SIG_COLUMNS", "SigParams", "Segment", "SigResult", "extract_signature", "empty_signature"]
+
+SIG_COLUMNS = ("phi_a", "phi_b", "phi_m", "rho_m", "pers", "w", "z")
+PHI_A, PHI_B, PHI_M, RHO_M, PERS, W, Z = range(7)
+
+
+@dataclass(frozen=True)
+class SigParams:
+    """Parameters of signature extraction (defaults: the paper's values)."""
+
+    tau_m: float = 0.25  #: τD, depth band above Dmin, metres
+    tau_size: int = 5  #: pixels
+    tau_pi: float = 0.1  #: radii
+    tau_value: float = 0.1  #: radii
+    wrist_exclusion: float = 0.2  #: turns; segments this close to the wrist are dropped
+    min_boundary: int = 40  #: pixels; a shorter boundary cannot be segmented
+    max_border_fraction: float = 0.45  #: outline on the image border beyond this = hand cut off
+    min_arm_cut: float = 0.5  #: radii; a border cut at least this long is the forearm leaving the frame
+    depth_features: bool = False  #: fill column z (the depth-aware variant)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class Segment:
+    """One boundary segment (indices into the boundary, φ in the image frame)."""
+
+    peak: int
+    start: int
+    end: int
+    phi_a: float
+    phi_b: float
+    phi_m: float
+    rho_m: float
+    pers: float
+    w: float
+    on_border: bool = False
+
+
+@dataclass
+class SigResult:
+    """Every intermediate of one extraction, for matching and for drawing."""
+
+    mask: np.ndarray
+    circle: tuple[float, float, float]
+    boundary: Boundary
+    labels: np.ndarray
+    segments: list[Segment]
+    arm: int  #: index into ``segments``
+    wrist_phi: float  #: image-frame φ of the wrist
+    kept: list[int] = field(default_factory=list)  #: indices into ``segments``, in signature order
+    signature: np.ndarray = field(default_factory=lambda: empty_signature())
+
+
+def empty_signature() -> np.ndarray:
+    return np.zeros((0, len(SIG_COLUMNS)), np.float64)
+
+
+def _border_runs(b: Boundary) -> list[np.ndarray]:
+    """Runs of consecutive boundary pixels on the image border (index arrays, traversal order)."""
+    ob = b.on_border
+    if not ob.any() or ob.all():
+        return []
+    n = ob.size
+    start = int(np.flatnonzero(~ob)[0])  # rotate so that index 0 is off the border
+    idx = (np.arange(n) + start) % n
+    o = ob[idx]
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], o.astype(np.int8), [0]])))
+    return [idx[a:e] for a, e in zip(edges[::2], edges[1::2])]
+
+
+def _flatten_border_runs(b: Boundary, runs: list[np.ndarray]) -> np.ndarray:
+    """ρ with each run of border pixels set to the run's largest ρ (one plateau per cut)."""
+    rho = b.rho.copy()
+    for run in runs:
+        rho[run] = rho[run].max()
+    return rho
+
+
+def _segment_depths(depth_m, mask, circle, segs, wrist_phi) -> np.ndarray:
+    """Median depth (mm) of the silhouette pixels in each segment's sector outside the palm circle,
+    relative to the median depth inside the circle."""
+    cx, cy, r = circle
+    ys, xs = np.nonzero(mask)
+    z = depth_m[ys, xs].astype(np.float64) * 1000.0
+    ok = z > 0
+    ys, xs, z = ys[ok], xs[ok], z[ok]
+    dx, dy = (xs - cx) / r, (ys - cy) / r
+    rr = np.hypot(dx, dy)
+    ph = ((np.arctan2(dy, dx) + np.pi) / (2 * np.pi)) % 1.0
+    inside = rr <= 1.0
+    palm = float(np.median(z[inside])) if inside.any() else float(np.median(z))
+    out = np.zeros(len(segs))
+    for k, s in enumerate(segs):
+        ext = (s.phi_b - s.phi_a) % 1.0
+        sel = (((ph - s.phi_a) % 1.0) <= ext) & (rr > 1.0)
+        if sel.any():
+            out[k] = float(np.median(z[sel])) - palm
+    return out
+
+
+def extract_signature(depth, params: SigParams = SigParams()) -> SigResult:
+    """Signature of one depth frame.
+
+    Parameters
+    ----------
+    depth : (H, W) float metres (0 = no reading) or integer millimetres.
+    params : SigParams
+
+    Returns
+    -------
+    SigResult with ``signature`` (k, 7).
+
+    Raises
+    ------
+    FrameError
+        One-line reason: no silhouette, hand cut off by the image border,
+        boundary too short, no arm segment.
+    """
+    try:
+        d = depth_to_metres(depth)
+        mask = nearest_silhouette(d, params.tau_m)
+        cx, cy, r = inscribed_circle(mask)
+    except SegmentationError as e:
+        raise FrameError(str(e)) from None
+    b = trace_boundary(mask, cx, cy, r)
+    n = len(b)
+    if n < params.min_boundary:
+        raise FrameError(f"boundary too short to segment: {n} px < {params.min_boundary}")
+    frac = float(np.count_nonzero(b.on_border)) / n
+    if frac > params.max_border_fraction:
+        raise FrameError(
+            f"silhouette touches the image border along {frac:.0%} of its outline (hand cut off)")
+    runs = _border_runs(b)
+    rho_seg = _flatten_border_runs(b, runs)
+    labels, pers = segment_boundary(rho_seg, params.tau_size, params.tau_pi, params.tau_value)
+    segs: list[Segment] = []
+    for peak, st, en in segments_from_labels(labels):
+        pa, pb = float(b.phi[st]), float(b.phi[en])
+        if st <= en:
+            ob = bool(b.on_border[st:en + 1].any())
+        else:
+            ob = bool(b.on_border[st:].any() or b.on_border[:en + 1].any())
+        rho_m = float(rho_seg[peak])
+        segs.append(Segment(peak, st, en, pa, pb, float(b.phi[peak]), rho_m, float(pers[peak]),
+                            float(((pb - pa) % 1.0) * max(rho_m - 1.0, 0.0)), ob))
+    if len(segs) < 2:
+        raise FrameError(f"boundary has {len(segs)} segment: no arm/hand split")
+    cut = max(runs, key=len) if runs else None
+    if cut is not None and len(cut) >= params.min_arm_cut * r:
+        # cropped image: the forearm is the widest cut by the image border
+        mid = int(cut[len(cut) // 2])
+        arm = int(next(k for k, s in enumerate(segs) if labels[mid] == s.peak))
+        rel = (b.phi[cut] - b.phi[cut[0]]) % 1.0
+        wrist = float((b.phi[cut[0]] + np.median(rel)) % 1.0)
+    else:
+        arm = int(np.argmax([s.w for s in segs]))
+        wrist = _wrist_phi(b, segs[arm])
+    kept = []
+    for k, s in enumerate(segs):
+        if k == arm or s.w <= 0:
+            continue
+        if abs(float(circ_diff(s.phi_m, wrist))) < params.wrist_exclusion:
+            continue
+        kept.append(k)
+    kept.sort(key=lambda k: (segs[k].phi_a - wrist) % 1.0)
+    sig = np.zeros((len(kept), len(SIG_COLUMNS)), np.float64)
+    for row, k in enumerate(kept):
+        s = segs[k]
+        sig[row] = ((s.phi_a - wrist) % 1.0, (s.phi_b - wrist) % 1.0, (s.phi_m - wrist) % 1.0,
+                    s.rho_m, s.pers, s.w, 0.0)
+    if params.depth_features and kept:
+        sig[:, Z] = _segment_depths(d, mask, (cx, cy, r), [segs[k] for k in kept], wrist)
+    return SigResult(mask=mask, circle=(cx, cy, r), boundary=b, labels=labels, segments=segs,
+                     arm=arm, wrist_phi=wrist, kept=kept, signature=sig)
+
+
+def _wrist_phi(b: Boundary, arm: Segment) -> float:
+    """φ of the wrist: the angular median of the arm segment's pixels (border pixels only,
+    if the arm contains a cut by the image border)."""
+    n = len(b)
+    if arm.start <= arm.end:
+        idx = np.arange(arm.start, arm.end + 1)
+    else:
+        idx = np.concatenate([np.arange(arm.start, n), np.arange(0, arm.end + 1)])
+    cut = idx[b.on_border[idx]]
+    sel = cut if cut.size else idx
+    # the angular median of the selected pixels, unwrapped from the start of the arm arc
+    rel = (b.phi[sel] - arm.phi_a) % 1.0
+    return float((arm.phi_a + np.median(rel)) % 1.0)
