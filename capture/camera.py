@@ -145,7 +145,7 @@ class SimCamera(CameraSource):
             raise RuntimeError("SimCamera.read before open")
         while True:
             k = self._k
-            t_nom = self.t0_ns + k * self.period_ns
+            t_nom = self.t0_ns + int(round(k * 1e9 / self.cfg.fps))
             if t_nom >= self.end_ns:
                 return None
             self._k += 1
@@ -160,7 +160,7 @@ class SimCamera(CameraSource):
                 self._note_drop(k, "simulated drop")
                 continue
             break
-        t_rel = k * self.period_ns
+        t_rel = t_nom - self.t0_ns
         pose, label, fdir = self.motion.at(t_rel)
         frame = self._renderer.render(pose, fdir)
         jitter = 0

@@ -22,11 +22,11 @@ prompt events become the frame labels downstream.
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import tomllib
 
 from dbtools.errors import UserError
 

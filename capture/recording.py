@@ -29,8 +29,9 @@ from __future__ import annotations
 import copy
 import sys
 import time
-import tomllib
 from pathlib import Path
+
+import tomllib
 
 from capture.protocol import Protocol, build_motion, default_prompts, prompts_from_motion
 from capture.supervisor import DaemonSpec, Supervisor
@@ -109,6 +110,10 @@ def plan(cfg: dict, out: Path) -> tuple[list[DaemonSpec], int, int | None, list,
     cam, glove, sim, ses = cfg["camera"], cfg["glove"], cfg["sim"], cfg["session"]
     source = parse_camera(str(cam["source"]))
     gkind, gport = parse_glove(str(glove["kind"]))
+    if source.startswith("replay:"):
+        from capture.replay import check_replayable
+
+        check_replayable(source[len("replay:"):])
     simulated = source == "sim" or gkind == "sim"
     proto = Protocol.load(ses["protocol"]) if ses.get("protocol") else None
     duration = ses.get("duration_s")

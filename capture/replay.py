@@ -9,6 +9,22 @@ from capture.mcap_scan import scan
 from dbtools.errors import DataError
 
 
+def check_replayable(path):
+    """The SessionReader of ``path`` if its camera files are intact; DataError saying why not."""
+    from capture.session import SessionReader
+
+    reader = SessionReader(path)
+    files = reader.device_files("camera")
+    if not files:
+        raise DataError(f"{path}: the session has no camera file to replay")
+    for f in files:
+        rep = scan(f)
+        if not rep.finished or rep.error:
+            raise DataError(f"{f}: damaged ({rep.error or 'not finished'}); run `handdb recover "
+                            f"{path}` first")
+    return reader
+
+
 class ReplayCamera(CameraSource):
     """Play the camera frames of session ``path`` back, re-timed to start at ``t0_ns``.
 
@@ -23,17 +39,7 @@ class ReplayCamera(CameraSource):
     def __init__(self, path, realtime: bool = True, t0_ns: int | None = None,
                  end_ns: int | None = None) -> None:
         super().__init__()
-        from capture.session import SessionReader
-
-        self.reader = SessionReader(path)
-        files = self.reader.device_files("camera")
-        if not files:
-            raise DataError(f"{path}: the session has no camera file to replay")
-        for f in files:
-            rep = scan(f)
-            if not rep.finished or rep.error:
-                raise DataError(f"{f}: damaged ({rep.error or 'not finished'}); run `handdb recover "
-                                f"{path}` first")
+        self.reader = check_replayable(path)
         self.realtime = realtime
         self.t0_ns = t0_ns
         self.end_ns = end_ns

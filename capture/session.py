@@ -180,7 +180,11 @@ class SessionReader:
     # ------------------------------------------------------------------ streams
     def frames(self, color: bool = True, depth: bool = True) -> Iterator[CameraFrame]:
         """Camera frames in recording order; a frame whose commit record is missing is skipped."""
-        from capture.messages import decode_compressed_image, decode_depth_image, intrinsics_from_calibration
+        from capture.messages import (
+            decode_compressed_image,
+            decode_depth_image,
+            intrinsics_from_calibration,
+        )
 
         for path in self.device_files("camera"):
             parts: dict[str, object] = {}
