@@ -1,0 +1,176 @@
+"""Xu et al. SRC: Fourier invariances, SRC class recovery, K-SVD monotonicity, methods and frame errors."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from recognizers.base import FrameError, make_method, method_names
+from recognizers.src.classifiers import NearestSubspace, SRCClassifier
+from recognizers.src.features import FeatureExtractor, split_length
+from recognizers.src.fourier import fourier_descriptor, frequency_order, mask_fourier_descriptor
+from recognizers.src.ksvd import ksvd
+from recognizers.src.sparse import SparseCoder, class_residuals
+
+
+def _star(n=400):
+    t = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    r = 1 + 0.35 * np.cos(5 * t) + 0.12 * np.sin(2 * t + 0.3)
+    return np.stack([r * np.cos(t) * 50, r * np.sin(t) * 31], 1)  # deliberately anisotropic
+
+
+def test_fourier_invariant_to_shift_scale_rotation_start_and_direction():
+    P = _star()
+    a = fourier_descriptor(P, 20)
+    th = 0.7
+    R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    Q = np.roll((P @ R.T) * 3.1 + [250.0, -40.0], 123, axis=0)[::-1]
+    b = fourier_descriptor(Q, 20)
+    assert np.allclose(a, b, atol=1e-3)
+    # and it is discriminative: another shape differs
+    c = fourier_descriptor(P * [1.0, 0.5], 20)
+    assert np.abs(a - c).max() > 0.05
+
+
+def test_fourier_known_answer_square():
+    # a square traversed at constant speed has harmonics only at k = 1 (mod 4), |F_k| / |F_1| = 1 / k^2
+    sq = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])
+    c = fourier_descriptor(sq, 10, n_samples=1024)
+    order = frequency_order(10)
+    assert order.tolist() == [-1, 2, -2, 3, -3, 4, -4, 5, -5, 6]
+    expect = np.array([1.0 / k**2 if (k - 1) % 4 == 0 else 0.0 for k in order])
+    assert np.allclose(c, expect, atol=2e-4)
+    # a circle: nothing but F_1
+    t = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+    assert np.all(fourier_descriptor(np.stack([np.cos(t), np.sin(t)], 1), 6) < 1e-4)
+
+
+def test_fourier_on_raster_masks_rotated_and_scaled():
+    P = _star() + 200.0
+    m1 = np.zeros((400, 400), np.uint8)
+    cv2.fillPoly(m1, [np.round(P).astype(np.int32)], 1)
+    th = np.deg2rad(33)
+    R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    Q = (P - 200.0) @ R.T * 1.6 + 200.0
+    m2 = np.zeros((400, 400), np.uint8)
+    cv2.fillPoly(m2, [np.round(Q).astype(np.int32)], 1)
+    a, b = mask_fourier_descriptor(m1, 12), mask_fourier_descriptor(m2, 12)
+    assert np.abs(a - b).max() < 0.01
+
+
+def test_src_recovers_class_of_sparse_combination():
+    rng = np.random.default_rng(3)
+    m, k, per = 40, 8, 25
+    H = rng.normal(size=(m, k * per))
+    H /= np.linalg.norm(H, axis=0)
+    cls = np.repeat(np.arange(k), per)
+    coder = SparseCoder(H, lam=0.005)
+    for trial in range(24):
+        c = trial % k
+        cols = rng.choice(np.nonzero(cls == c)[0], 3, replace=False)
+        h = H[:, cols] @ rng.uniform(0.5, 1.5, 3)
+        h /= np.linalg.norm(h)
+        t = coder.code(h)
+        r = class_residuals(H, h, t, cls, k)
+        assert int(np.argmin(r)) == c
+        # the code concentrates on the right class
+        assert np.abs(t[cls == c]).sum() > 0.8 * np.abs(t).sum()
+
+
+def test_ksvd_error_decreases_every_iteration_and_updates_negative_atoms():
+    rng = np.random.default_rng(5)
+    D0 = rng.normal(size=(20, 30))
+    D0 /= np.linalg.norm(D0, axis=0)
+    G0 = np.zeros((30, 300))
+    for j in range(300):
+        G0[rng.choice(30, 3, replace=False), j] = rng.normal(size=3)  # signed coefficients
+    X = D0 @ G0 + 0.01 * rng.normal(size=(20, 300))
+    D, G, err = ksvd(X, 30, 3, 12, seed=1)
+    assert len(err) == 13
+    assert all(b <= a + 1e-9 for a, b in zip(err, err[1:]))
+    assert err[-1] < 0.6 * err[0]
+    assert np.allclose(np.linalg.norm(D, axis=0), 1.0)
+    assert np.linalg.norm(X - D @ G) == pytest.approx(err[-1], rel=1e-9)
+
+
+def test_src_classifier_with_ksvd_and_nearest_subspace_on_clusters():
+    rng = np.random.default_rng(7)
+    centres = rng.normal(size=(5, 30))
+    X = np.vstack([c + 0.15 * rng.normal(size=(60, 30)) for c in centres])
+    X /= np.linalg.norm(X, axis=1, keepdims=True)
+    y = np.repeat(np.arange(5), 60)
+    src = SRCClassifier(lam=0.01, ksvd_atoms=12).fit(X, y)
+    assert src.H.shape == (30, 60)
+    ns = NearestSubspace(3).fit(X, y)
+    for c in range(5):
+        h = centres[c] + 0.15 * rng.normal(size=30)
+        h /= np.linalg.norm(h)
+        assert src.predict_one(h)[0] == c
+        assert ns.predict_one(h)[0] == c
+
+
+def test_methods_registered_and_split():
+    names = set(method_names())
+    assert {"src", "src-bof", "src-fourier", "nn-joint", "ns-joint", "svm-bof", "svm-joint"} <= names
+    assert split_length(60, 0.6) == (24, 36)
+    r = make_method("src")
+    assert (r.p, r.q) == (24, 36)
+    assert (make_method("src-fourier").p, make_method("svm-bof").q) == (60, 60)
+
+
+def _hand_pair(textured=True):
+    d = np.full((120, 100), 3.0, np.float32)
+    col = np.zeros((120, 100, 3), np.uint8)
+    mask = np.zeros((120, 100), np.uint8)
+    cv2.ellipse(mask, (50, 70), (22, 28), 0, 0, 360, 1, -1)
+    for x in (34, 44, 54, 64):
+        cv2.line(mask, (x, 60), (x, 20), 1, 7)
+    d[mask > 0] = 0.8
+    if textured:
+        rng = np.random.default_rng(0)
+        col[:] = rng.integers(0, 255, (120, 100, 3), dtype=np.uint8)
+    return d, col
+
+
+def test_frame_errors_for_bad_input():
+    fx = FeatureExtractor(p_max=20, min_keypoints=3)
+    d, col = _hand_pair()
+    raw = fx.raw(d, col)
+    assert raw.fd.shape == (20,) and len(raw.sift) >= 3
+    with pytest.raises(FrameError, match="no valid reading"):
+        fx.raw(np.zeros_like(d), col)  # no hand
+    with pytest.raises(FrameError, match="differ in size"):
+        fx.raw(d, np.zeros((60, 50, 3), np.uint8))
+    with pytest.raises(FrameError, match="too few SIFT keypoints"):
+        fx.raw(d, np.zeros_like(col))  # flat color: no keypoints
+    with pytest.raises(FrameError, match="no color"):
+        fx.raw(d, None)
+    half = np.full((120, 100), 3.0, np.float32)
+    half[:, :40] = 0.8  # a "hand" cut by the border along most of its outline
+    with pytest.raises(FrameError, match="border"):
+        FeatureExtractor(p_max=20, max_border=0.3).raw(half, col)
+
+
+class _S:
+    def __init__(self, label, depth, color):
+        self.label, self.depth_m, self.color, self.intrinsics = label, depth, color, None
+
+
+def test_recognizer_predict_counts_frame_errors_and_goes_on():
+    rng = np.random.default_rng(2)
+    train = []
+    for lab, fingers in (("two", (44, 54)), ("four", (34, 44, 54, 64))):
+        for i in range(12):
+            d = np.full((120, 100), 3.0, np.float32)
+            m = np.zeros((120, 100), np.uint8)
+            cv2.ellipse(m, (50, 72), (22 + i % 3, 28), 0, 0, 360, 1, -1)
+            for x in fingers:
+                cv2.line(m, (x, 60), (x + i % 2, 18 + i % 4), 1, 7)
+            d[m > 0] = 0.8
+            train.append(_S(lab, d, rng.integers(0, 255, (120, 100, 3), dtype=np.uint8)))
+    rec = make_method("src-fourier", ksvd_atoms=6).fit(train)
+    bad = _S("two", np.zeros((120, 100), np.float32), None)
+    preds = rec.predict([train[1], bad, train[20]])
+    assert preds[0].label == "two" and preds[2].label == "four"
+    assert preds[1].error and preds[1].label is None
