@@ -109,9 +109,7 @@ class DatabaseWriter:
 
     def _open(self) -> None:
         if self._tmp is None:
-            parent = self.path.absolute().parent
-            parent.mkdir(parents=True, exist_ok=True)
-            self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.tmp-", dir=parent))
+            self._tmp = staging_folder(self.path)
             (self._tmp / F.FRAMES).mkdir()
 
     def abort(self) -> None:
@@ -269,10 +267,7 @@ class DatabaseWriter:
             pos_df = pd.DataFrame(positions.reshape(len(poses), -1), columns=list(F.POSITION_COLUMNS))
             table = pd.concat([df, pose_df, pos_df], axis=1)
             table.to_parquet(self._tmp / F.POSES, index=False)
-            manifest = self._manifest(table)
-            with open(self._tmp / F.MANIFEST, "w") as f:
-                json.dump(manifest, f, indent=2, default=_json_default)
-                f.write("\n")
+            write_manifest(self._tmp, self._manifest(table))
             check_output_folder(self.path)
             os.replace(self._tmp, self.path)  # POSIX rename also replaces an empty folder
         except BaseException:
@@ -283,26 +278,48 @@ class DatabaseWriter:
         return self.path
 
     def _manifest(self, table) -> dict:
-        labels = Counter(x for x in table["label"] if x is not None)
-        splits = Counter(x for x in table["split"] if x is not None)
-        m = {
-            "format": F.FORMAT_NAME,
-            "format_version": F.FORMAT_VERSION,
-            "handdb_version": F.handdb_version(),
-            "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "sources": self.sources,
-            "params": self.params,
-            "counts": {
-                "samples": int(len(table)),
-                "depth": int(table["depth"].notna().sum()),
-                "color": int(table["color"].notna().sum()),
-                "mask": int(table["mask"].notna().sum()),
-                "pose": int(np.all(np.isfinite(table[list(F.POSE_COLUMNS[N_WRIST:])].to_numpy(float)), axis=1).sum()),
-                "labels": dict(sorted(labels.items())),
-                "splits": dict(sorted(splits.items())),
-            },
-            "color_format": self.color_format,
-            "hand_model_scale": float(self.model.scale),
-        }
+        m = make_manifest(table, self.sources, self.params, color_format=self.color_format,
+                          model_scale=float(self.model.scale))
         m.update(self.manifest_extra)
         return m
+
+
+def make_manifest(table, sources, params: dict, *, color_format: str = "png",
+                  model_scale: float = 1.0) -> dict:
+    """The manifest dict of a database whose sample table is ``table`` (DataFrame)."""
+    labels = Counter(x for x in table["label"] if isinstance(x, str))
+    splits = Counter(x for x in table["split"] if isinstance(x, str))
+    angles = table[list(F.POSE_COLUMNS[N_WRIST:])].to_numpy(float)
+    return {
+        "format": F.FORMAT_NAME,
+        "format_version": F.FORMAT_VERSION,
+        "handdb_version": F.handdb_version(),
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "sources": list(sources),
+        "params": dict(params),
+        "counts": {
+            "samples": int(len(table)),
+            "depth": int(table["depth"].notna().sum()),
+            "color": int(table["color"].notna().sum()),
+            "mask": int(table["mask"].notna().sum()),
+            "pose": int(np.all(np.isfinite(angles), axis=1).sum()) if len(table) else 0,
+            "labels": dict(sorted(labels.items())),
+            "splits": dict(sorted(splits.items())),
+        },
+        "color_format": color_format,
+        "hand_model_scale": float(model_scale),
+    }
+
+
+def write_manifest(folder: Path, manifest: dict) -> None:
+    """Write ``manifest.json`` into ``folder``."""
+    with open(Path(folder) / F.MANIFEST, "w") as f:
+        json.dump(manifest, f, indent=2, default=_json_default)
+        f.write("\n")
+
+
+def staging_folder(path: Path) -> Path:
+    """A new empty temporary folder next to ``path`` (same file system, so it can be renamed)."""
+    parent = Path(path).absolute().parent
+    parent.mkdir(parents=True, exist_ok=True)
+    return Path(tempfile.mkdtemp(prefix=f".{Path(path).name}.tmp-", dir=parent))
