@@ -216,15 +216,20 @@ def extract_signature(depth, params: SigParams = SigParams()) -> SigResult:
 
 
 def _wrist_phi(b: Boundary, arm: Segment) -> float:
-    """φ of the wrist: the angular median of the arm segment's pixels (border pixels only,
-    if the arm contains a cut by the image border)."""
+    """φ of the wrist: the angular median of the arm segment's pixels in the outer half of
+    the arm lobe (ρ above halfway between the circle and the peak), which lie symmetrically
+    about the arm's axis; border pixels only if the arm contains a cut by the image border."""
     n = len(b)
     if arm.start <= arm.end:
         idx = np.arange(arm.start, arm.end + 1)
     else:
         idx = np.concatenate([np.arange(arm.start, n), np.arange(0, arm.end + 1)])
     cut = idx[b.on_border[idx]]
-    sel = cut if cut.size else idx
+    if cut.size:
+        sel = cut
+    else:  # the outer half of the arm lobe lies symmetrically about the arm's axis
+        sel = idx[b.rho[idx] >= 1.0 + 0.5 * max(arm.rho_m - 1.0, 0.0)]
+        sel = sel if sel.size else idx
     # the angular median of the selected pixels, unwrapped from the start of the arm arc
     rel = (b.phi[sel] - arm.phi_a) % 1.0
     return float((arm.phi_a + np.median(rel)) % 1.0)

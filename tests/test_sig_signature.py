@@ -1,0 +1,104 @@
+"""Signature extraction on synthetic silhouettes, invariance, bad frames, the debug view."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _sig_synth import synth_hand
+
+from recognizers.base import FrameError
+from recognizers.sig.emd import sig_distance
+from recognizers.sig.signature import PERS, PHI_M, SigParams, extract_signature
+
+
+@pytest.mark.parametrize("fingers", [(-90,), (-60, -90), (-40, -70, -100, -130), (0, -45, -90, -135, 180)])
+def test_fingers_become_segments(fingers):
+    res = extract_signature(synth_hand(fingers))
+    sig = res.signature
+    persistent = sig[sig[:, PERS] > 0.5]
+    assert len(persistent) == len(fingers)
+    # the arm (pointing down, +90 deg in the image) is the wrist: φ=0 there, and each finger's
+    # peak sits at its angle from the arm, measured in the direction φ increases
+    want = sorted(((f - 90.0) / 360.0) % 1.0 for f in fingers)
+    got = np.sort(persistent[:, PHI_M])
+    assert np.allclose(got, want, atol=0.02)
+
+
+def test_boundary_runs_with_increasing_phi():
+    res = extract_signature(synth_hand())
+    b = res.boundary
+    steps = (np.diff(b.phi) + 0.5) % 1.0 - 0.5
+    assert steps.sum() > 0.99  # one positive turn
+    assert (b.points[0] == [int(np.flatnonzero(res.mask[int(round(res.circle[1]))])[0]),
+                            int(round(res.circle[1]))]).all()
+    for s in res.segments:  # no segment wraps round to almost a full turn
+        assert (s.phi_b - s.phi_a) % 1.0 < 0.6
+
+
+def test_rotation_and_scale_invariance():
+    a = extract_signature(synth_hand((-50, -80, -110)))
+    b = extract_signature(synth_hand((-50, -80, -110), rotation=37.0, radius=29.0,
+                                     centre=(150, 120)))
+    other = extract_signature(synth_hand((-80,)))
+    assert len(a.signature) == len(b.signature)
+    assert np.allclose(a.signature[:, PHI_M], b.signature[:, PHI_M], atol=0.03)  # peak = a fingertip corner: ±0.015
+    d_same, d_other = sig_distance(a.signature, b.signature), sig_distance(a.signature, other.signature)
+    assert d_same < 0.1 * d_other
+
+
+def test_cropped_forearm_cut_by_border_is_the_arm():
+    # the forearm leaves through the bottom edge; two long fingers would outweigh it otherwise
+    d = synth_hand((-75, -105), size=(120, 110), centre=(55, 80), radius=22, finger_len=3.0,
+                   arm_len=3.0)
+    res = extract_signature(d)
+    assert res.segments[res.arm].on_border
+    b = res.boundary
+    ang = res.wrist_phi * 2 * np.pi - np.pi  # wrist direction points down (+y)
+    assert np.sin(ang) > 0.9
+    assert len(res.signature[res.signature[:, PERS] > 0.5]) == 2
+
+
+def test_depth_term_relative_to_palm():
+    d = synth_hand((-60, -120), finger_depths=(0.04, 0.0))  # first finger 40 mm nearer
+    res = extract_signature(d, SigParams(depth_features=True))
+    z = res.signature[res.signature[:, PERS] > 0.5][:, 6]
+    assert z.min() == pytest.approx(-40, abs=3) and abs(z.max()) < 3
+
+
+@pytest.mark.parametrize("depth, words", [
+    (np.zeros((240, 320), np.float32), "no valid reading"),
+    (np.zeros((0, 0), np.float32), "empty"),
+    (np.full((240, 320), 1.1, np.float32), "nothing nearer|no object nearer"),
+])
+def test_bad_frames(depth, words):
+    with pytest.raises(FrameError, match=words):
+        extract_signature(depth)
+
+
+def test_hand_cut_off_by_border():
+    d = synth_hand((-90, 0), size=(60, 80), centre=(2, 58), radius=30)  # palm in a corner
+    with pytest.raises(FrameError, match="touches the image border"):
+        extract_signature(d)
+
+
+def test_boundary_too_short():
+    d = np.full((100, 100), 3.0, np.float32)
+    d[40:46, 40:48] = 0.8  # 48 pixels: a silhouette with a 24-pixel outline
+    with pytest.raises(FrameError, match="boundary too short"):
+        extract_signature(d)
+
+
+def test_sig_show_writes_png(tmp_path):
+    import cv2
+
+    from handdb.cli import main
+
+    png = tmp_path / "frame.png"
+    cv2.imwrite(str(png), np.round(synth_hand() * 1000).astype(np.uint16))
+    out = tmp_path / "dbg.png"
+    assert main(["sig", "show", str(png), "--out", str(out)]) == 0
+    img = cv2.imread(str(out))
+    assert img is not None and img.shape[0] > 200
+    bad = tmp_path / "zero.png"
+    cv2.imwrite(str(bad), np.zeros((50, 50), np.uint16))
+    assert main(["sig", "show", str(bad), "--out", str(tmp_path / "x.png")]) == 3
