@@ -1,0 +1,410 @@
+"""CyberGlove II / III serial driver (pyserial, imported lazily).
+
+``CyberGlove(port).open()`` finds or opens the port (115200 8N1), stops a
+stream that may still be running, asks the sensor count ('?S'), configures
+status byte / time stamp / filter / sample period, and starts streaming in the
+8-bit ('S') or the CyberGlove III 16-bit USB ('1eu', '1S') protocol, or polls
+with 'G'.  ``poll(timeout_s)`` returns the samples and events that arrived:
+
+* framing is done by ``glove.protocol.StreamParser`` (resynchronises within a
+  record after garbage, truncation or a lost header byte);
+* device time stamps are mapped onto the host clock with the passive
+  minimum-offset estimator of ``glove.clock`` (the USB latency jitter does not
+  end up in ``GloveSample.time_ns``), and gaps between consecutive time stamps
+  are reported as ``gap`` events with the number of samples missing;
+* a glove that falls silent for ``silence_timeout_s`` (default 0.1 s) or whose
+  port fails is reported (``silent`` / ``disconnected``) and reconnected with
+  exponential back-off, re-detected and re-configured, without raising.
+
+The first ``open()`` raises ``DeviceError`` with a one-line reason: no such
+port, permission denied, nothing answering, or something that is not a
+CyberGlove answering.
+"""
+
+from __future__ import annotations
+
+import errno
+import time
+
+from dbtools.errors import DeviceError
+
+from .clock import ClockMapper
+from .protocol import (
+    BAUDRATE,
+    DEFAULT_TICK_HZ,
+    FTDI_PID,
+    FTDI_VID,
+    STOP,
+    LinkFormat,
+    ParseEvent,
+    Record,
+    StreamParser,
+)  # fmt: skip
+from .samples import GloveEvent, GloveSample
+
+
+def find_ports() -> list[str]:
+    """Serial ports with the FTDI VID:PID 0403:6001 that CyberGloves use."""
+    from serial.tools import list_ports
+
+    return [p.device for p in list_ports.comports() if (p.vid, p.pid) == (FTDI_VID, FTDI_PID)]
+
+
+class CyberGlove:
+    """A CyberGlove on a serial port.
+
+    Parameters
+    ----------
+    port : device path; None = the first FTDI 0403:6001 port.
+    protocol : ``"8bit"`` or ``"16bit"`` (CyberGlove III USB streaming).
+    mode : ``"stream"`` or ``"poll"`` (8-bit only).
+    rate_hz : sample rate set with 'T' (period = a*b/115200 s, a = 115200/rate, b = 1).
+    filter, status, timestamp : the 'F', 'U', 'D' settings (status/timestamp: 8-bit only).
+    tick_hz : ticks per second of the 8-bit time stamp.
+    reply_timeout_s : how long to wait for a command's reply.
+    silence_timeout_s : a streaming glove silent this long is reported and reconnected.
+    reconnect : reconnect after a failure (False: report and stop).
+    backoff_s : (first, maximum) delay between reconnection attempts; doubles each time.
+    rate_error_ppm : drift bound of the clock mapping.
+    """
+
+    def __init__(
+        self,
+        port: str | None = None,
+        *,
+        protocol: str = "8bit",
+        mode: str = "stream",
+        rate_hz: float = 100.0,
+        filter: bool = False,
+        status: bool = True,
+        timestamp: bool = True,
+        tick_hz: int = DEFAULT_TICK_HZ,
+        reply_timeout_s: float = 0.3,
+        silence_timeout_s: float = 0.1,
+        reconnect: bool = True,
+        backoff_s: tuple[float, float] = (0.02, 1.0),
+        rate_error_ppm: float = 200.0,
+    ) -> None:
+        if protocol not in ("8bit", "16bit"):
+            raise ValueError(f"protocol must be '8bit' or '16bit', got {protocol!r}")
+        if mode not in ("stream", "poll") or (mode == "poll" and protocol == "16bit"):
+            raise ValueError(f"mode must be 'stream' or (8-bit only) 'poll', got {mode!r}")
+        if not 1.0 <= rate_hz <= 200.0:
+            raise ValueError(f"rate_hz must be in 1..200, got {rate_hz}")
+        self.port = port
+        self.protocol, self.mode, self.rate_hz = protocol, mode, float(rate_hz)
+        self.filter, self.status, self.timestamp, self.tick_hz = filter, status, timestamp, tick_hz
+        self.reply_timeout_s, self.silence_timeout_s = reply_timeout_s, silence_timeout_s
+        self.reconnect, self.backoff_s = reconnect, backoff_s
+        self.rate_error_ppm = rate_error_ppm
+        self.period_ns = int(round(1e9 * round(BAUDRATE / rate_hz) / BAUDRATE))
+        self.n_sensors: int | None = None
+        self.fmt: LinkFormat | None = None
+        self.connections = 0
+        self.seq = 0
+        self._ser = None
+        self._parser: StreamParser | None = None
+        self._clock: ClockMapper | None = None
+        self._next_attempt = 0.0
+        self._backoff = backoff_s[0]
+        self._last_rx = 0
+        self._last_dev: int | None = None
+        self._last_time_ns: int | None = None
+        self._poll_sent: int | None = None
+        self._failed = False
+
+    @property
+    def raw_max(self) -> int:
+        return self.fmt.raw_max if self.fmt else (254 if self.protocol == "8bit" else 4094)
+
+    @property
+    def connected(self) -> bool:
+        return self._ser is not None
+
+    # --- connection ---------------------------------------------------------------------------------
+    def open(self) -> list[GloveEvent]:
+        """Connect for the first time; raises ``DeviceError`` when that fails."""
+        self._connect()
+        return [
+            GloveEvent(
+                time.monotonic_ns(),
+                "connected",
+                f"{self.port}: {self.n_sensors} sensors, {self.protocol} {self.mode}",
+                detail={"port": str(self.port), "n_sensors": self.n_sensors},
+            )
+        ]
+
+    def _open_port(self):
+        import serial
+
+        if self.port is None:
+            ports = find_ports()
+            if not ports:
+                raise DeviceError(
+                    "no CyberGlove found (no FTDI 0403:6001 serial port); give the port, e.g. cyberglove:/dev/ttyUSB0"
+                )
+            self.port = ports[0]
+        try:
+            return serial.Serial(
+                str(self.port),
+                BAUDRATE,
+                bytesize=8,
+                parity="N",
+                stopbits=1,
+                timeout=0,
+                exclusive=True,
+            )
+        except serial.SerialException as e:
+            code = e.errno
+            if code == errno.ENOENT:
+                raise DeviceError(f"{self.port}: no such serial port") from None
+            if code == errno.EACCES:
+                raise DeviceError(
+                    f"{self.port}: permission denied (add the user to the 'dialout' group)"
+                ) from None
+            if code == errno.EBUSY or "lock" in str(e).lower():
+                raise DeviceError(
+                    f"{self.port}: port is busy (another program has it open)"
+                ) from None
+            raise DeviceError(f"{self.port}: cannot open serial port: {e}") from None
+
+    def _read_for(self, ser, seconds: float, until: bytes | None = None, nbytes: int = 0) -> bytes:
+        buf = bytearray()
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            ser.timeout = max(0.0, min(0.01, deadline - time.monotonic()))
+            chunk = ser.read(max(1, ser.in_waiting))
+            buf += chunk
+            if until is not None and until in buf and len(buf) - buf.index(until) >= nbytes:
+                break
+        return bytes(buf)
+
+    def _transact(self, ser, cmd: bytes, expect: bytes, nbytes: int, what: str) -> bytes:
+        ser.write(cmd)
+        got = self._read_for(ser, self.reply_timeout_s, expect, nbytes)
+        i = got.find(expect)
+        if i < 0 or len(got) - i < nbytes:
+            if not got:
+                raise DeviceError(
+                    f"{self.port}: no answer to {what} {cmd!r} within {self.reply_timeout_s:.1f} s (is the glove switched on?)"
+                )
+            raise DeviceError(
+                f"{self.port}: answered {got[:24]!r} to {what} {cmd!r}, which is not a CyberGlove reply"
+            )
+        return got[i : i + nbytes]
+
+    def _connect(self) -> None:
+        ser = self._open_port()
+        try:
+            ser.write(STOP + b"^c")  # stop a stream left running; then drain
+            self._read_for(ser, 0.05)
+            ser.reset_input_buffer()
+            reply = self._transact(ser, b"?S", b"?S", 4, "the sensor-count query")
+            n = reply[2]
+            if n not in (18, 22) or reply[3] != 0:
+                raise DeviceError(
+                    f"{self.port}: reports {n} sensors (expected 18 or 22); not a supported CyberGlove"
+                )
+            a = int(round(BAUDRATE / self.rate_hz))
+            self._transact(
+                ser,
+                b"T" + a.to_bytes(2, "big") + (1).to_bytes(2, "big"),
+                b"T\0",
+                2,
+                "the period command",
+            )
+            self._transact(ser, b"F" + bytes([int(self.filter)]), b"F\0", 2, "the filter command")
+            if self.protocol == "8bit":
+                self._transact(
+                    ser, b"U" + bytes([int(self.status)]), b"U\0", 2, "the status command"
+                )
+                self._transact(
+                    ser, b"D" + bytes([int(self.timestamp)]), b"D\0", 2, "the time-stamp command"
+                )
+                fmt = LinkFormat("8bit", n, self.timestamp, self.status, self.tick_hz)
+            else:
+                fmt = LinkFormat("16bit", n)
+            if self.mode == "stream":
+                ser.write(b"S" if self.protocol == "8bit" else b"1eu1S")
+        except BaseException:
+            ser.close()
+            raise
+        self._ser, self.n_sensors, self.fmt = ser, n, fmt
+        self._parser = StreamParser(fmt, lookahead=self.mode == "stream")
+        lat = int(fmt.record_length * 10 * 1e9 / BAUDRATE)
+        self._clock = ClockMapper(self.rate_error_ppm, known_latency_ns=lat)
+        self._last_rx = time.monotonic_ns()
+        self._last_dev = None
+        self._dev_unwrapped = 0
+        self._poll_sent = None
+        self._backoff = self.backoff_s[0]
+
+    def _drop(self, kind: str, message: str, now: int) -> list[GloveEvent]:
+        lost = 0
+        if kind == "disconnected" and self._last_time_ns is not None and self.mode == "stream":
+            # samples the glove made after the last one we got, up to now, died in the link
+            lost = max(0, int((now - self._last_time_ns) // self.period_ns) - 1)
+        partial = self._parser.reset() if self._parser else 0
+        try:
+            self._ser.close()
+        except Exception:
+            pass
+        self._ser = None
+        self._last_time_ns = None
+        self._next_attempt = time.monotonic()
+        if not self.reconnect:
+            self._failed = True
+        return [GloveEvent(now, kind, message, lost, {"partial_bytes": partial, "estimated": True})]
+
+    def _try_reconnect(self, timeout_s: float) -> list[GloveEvent]:
+        if self._failed:
+            time.sleep(timeout_s)
+            return []
+        wait = self._next_attempt - time.monotonic()
+        if wait > 0:
+            time.sleep(min(wait, timeout_s))
+            if wait > timeout_s:
+                return []
+        try:
+            self._connect()
+        except DeviceError as e:
+            self._next_attempt = time.monotonic() + self._backoff
+            self._backoff = min(self._backoff * 2, self.backoff_s[1])
+            return [
+                GloveEvent(
+                    time.monotonic_ns(),
+                    "reconnect_failed",
+                    str(e),
+                    detail={"retry_in_s": self._backoff},
+                )
+            ]
+        self.connections += 1
+        return [
+            GloveEvent(
+                time.monotonic_ns(),
+                "reconnected",
+                f"{self.port}: {self.n_sensors} sensors",
+                detail={"connection": self.connections},
+            )
+        ]
+
+    def close(self) -> None:
+        if self._ser is not None:
+            try:
+                self._ser.write(STOP)
+                self._ser.flush()
+            except Exception:
+                pass
+            self._ser.close()
+            self._ser = None
+
+    def __enter__(self) -> CyberGlove:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # --- reading ------------------------------------------------------------------------------------
+    def poll(self, timeout_s: float = 0.05) -> list[GloveSample | GloveEvent]:
+        """Read what has arrived (waiting up to ``timeout_s`` for the first byte)."""
+        import serial
+
+        if self._ser is None:
+            return self._try_reconnect(timeout_s)
+        ser = self._ser
+        try:
+            if self.mode == "poll":
+                self._send_poll()
+            ser.timeout = timeout_s
+            data = ser.read(1)
+            now = time.monotonic_ns()
+            if data and ser.in_waiting:
+                data += ser.read(ser.in_waiting)
+                now = time.monotonic_ns()
+        except (serial.SerialException, OSError) as e:
+            return self._drop("disconnected", f"{self.port}: {e}", time.monotonic_ns())
+        out: list[GloveSample | GloveEvent] = []
+        if data:
+            self._last_rx = now
+            for item in self._parser.feed(data, now):
+                out.extend(self._handle(item))
+        elif now - self._last_rx > self.silence_timeout_s * 1e9 and (
+            self.mode == "stream" or self._poll_sent
+        ):
+            out.extend(
+                self._drop(
+                    "silent", f"{self.port}: no data for {(now - self._last_rx) / 1e6:.0f} ms", now
+                )
+            )
+        return out
+
+    def _send_poll(self) -> None:
+        now = time.monotonic_ns()
+        if self._poll_sent is None or now - self._poll_sent >= self.period_ns:
+            if self._poll_sent is None:
+                self._last_rx = now
+            self._ser.write(b"G")
+            self._poll_sent = now
+
+    def _handle(self, item: Record | ParseEvent) -> list[GloveSample | GloveEvent]:
+        if isinstance(item, ParseEvent):
+            msg = {
+                "resync": f"skipped {item.nbytes} bytes to resynchronise",
+                "error_reply": f"glove replied error '{item.code}' ({item.what})",
+            }.get(item.kind, item.kind)
+            return [
+                GloveEvent(
+                    item.host_ns, item.kind, msg, detail={"nbytes": item.nbytes, "code": item.code}
+                )
+            ]
+        out: list[GloveSample | GloveEvent] = []
+        dev = item.device_time_ns
+        if dev is not None:
+            wrap = self.fmt.device_wrap_ns
+            if self._last_dev is not None:
+                step = (dev - self._last_dev) % wrap
+                if step == 0 or step > min(wrap // 2, 60_000_000_000):
+                    return [
+                        GloveEvent(
+                            item.host_ns,
+                            "bad_record",
+                            "time stamp not after the previous one; record dropped",
+                            detail={"device_ns": dev},
+                        )
+                    ]
+                self._dev_unwrapped += step
+                missing = int(round(step / self.period_ns)) - 1
+                if missing > 0 and self.mode == "stream":
+                    out.append(
+                        GloveEvent(
+                            item.host_ns,
+                            "gap",
+                            f"{missing} samples missing",
+                            missing,
+                            {"device_ns": dev},
+                        )
+                    )
+            else:
+                self._dev_unwrapped = dev
+            self._last_dev = dev
+            t = self._clock.update(item.host_ns, self._dev_unwrapped)
+        elif self.mode == "poll" and self._poll_sent is not None:
+            t = (self._poll_sent + item.host_ns) // 2
+        else:
+            t = item.host_ns - self._clock.known_latency_ns
+        self._last_time_ns = t
+        out.append(
+            GloveSample(
+                item.host_ns,
+                t,
+                dev,
+                self.seq,
+                item.raw,
+                self.fmt.raw_max,
+                item.status,
+                self.connections,
+            )
+        )
+        self.seq += 1
+        return out
