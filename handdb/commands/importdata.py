@@ -20,6 +20,10 @@ def register(sub) -> None:
                    help="first N frames per label (asl, libras) or per sequence (sr305)")
     p.add_argument("--skip-unreadable", action="store_true",
                    help="skip unreadable/malformed files (listed) instead of stopping with an error")
+    p.add_argument("--clip-to-limits", action="store_true",
+                   help="libras: clip angles outside the hand model's joint limits (default: keep them)")
+    p.add_argument("--layout", choices=("virtualhand", "sensor22"), default="virtualhand",
+                   help="libras: column layout (default: the VirtualHand layout found in the data)")
     p.add_argument("--color-format", choices=("png", "jpg"), default="png", help="asl color frames")
     p.set_defaults(func=run)
 
@@ -35,7 +39,8 @@ def run(args) -> int:
         from dbtools.importers.libras import import_libras
 
         rep = import_libras(args.src, args.db, labels=labels, max_per_label=args.max_per_label,
-                            skip_unreadable=args.skip_unreadable)
+                            skip_unreadable=args.skip_unreadable, layout=args.layout,
+                            clip=args.clip_to_limits)
     else:
         from dbtools.importers.sr305 import import_sr305
 
