@@ -55,7 +55,7 @@ class CameraSource(abc.ABC):
     def read(self, timeout_s: float = 1.0) -> CameraFrame | None:
         """The next frame; None when the source is exhausted.  Raises DeviceError on a fault."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 (optional hook: sources without resources keep it)
         """Release the device."""
 
     def info(self) -> dict[str, str]:

@@ -3,6 +3,11 @@
 The glove package owns the driver, the pty emulator and the daemon; this module only
 builds the daemon's spec and command line, and for ``--glove sim`` passes the shared
 motion timeline (same Motion spec, same ``t0_ns``) and the injected clock offset/drift.
+The emulator calls its pose source with the time since *its own* start, so the glove
+daemon's source must evaluate ``build_motion(spec["motion"])`` at
+``emulator.t0_ns + t - spec["t0_ns"]`` for camera and glove to show the same hand at the
+same host instant; it should store what it injected in a ``glove_clock_truth`` metadata
+record (read by ``SessionReader.ground_truth``).
 """
 
 from __future__ import annotations

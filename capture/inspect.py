@@ -213,7 +213,7 @@ def recover_session(path: str | os.PathLike) -> list[dict]:
     results = []
     for f in sorted(p.glob("*.mcap")):
         results.append(recover_file(f))
-    for dev, entry in man.get("devices", {}).items():
+    for entry in man.get("devices", {}).values():
         entry["file_info"] = {}
         for fname in entry.get("files", []):
             fp = p / fname

@@ -40,6 +40,35 @@ _ANY_OBJECT_SCHEMA = json.dumps({"type": "object"}).encode()
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 
 
+class _LeveledZstd:
+    """Stands in for the ``zstandard`` module inside ``mcap.writer`` (which calls only
+    ``zstandard.compress(data)``, at level 3): the same format at a faster level.  Level 1
+    compresses noisy 16-bit depth about 2x faster than level 3 (327 vs 174 MB/s, ratio 1.7 vs
+    2.3, measured on simulated 640x480 depth), which is what lets the writer run well ahead
+    of real time on one core.  Readers are unaffected (any level decodes the same way)."""
+
+    def __init__(self, level: int) -> None:
+        import zstandard
+
+        self.level = level
+        self._local = threading.local()
+        self._zstd = zstandard
+
+    def compress(self, data: bytes) -> bytes:
+        c = getattr(self._local, "c", None)
+        if c is None:
+            c = self._local.c = self._zstd.ZstdCompressor(level=self.level)
+        return c.compress(data)
+
+
+def _set_zstd_level(level: int) -> None:
+    import mcap.writer as mw
+
+    current = getattr(mw, "zstandard", None)
+    if not (isinstance(current, _LeveledZstd) and current.level == level):
+        mw.zstandard = _LeveledZstd(level)
+
+
 def _handdb_version() -> str:
     try:
         from handdb import __version__
@@ -70,6 +99,9 @@ class McapDeviceWriter:
         ``os.fsync`` at most this often (None: never fsync during recording, only at close).
     background_flush
         Run the idle flusher thread (disable only for single-threaded measurements).
+    zstd_level
+        ZSTD level of the chunks (1 = fast; mcap's own default is 3).  Note: this sets the
+        level used by every ``mcap.writer.Writer`` of the process.
     """
 
     def __init__(
@@ -83,6 +115,7 @@ class McapDeviceWriter:
         compression: str = "zstd",
         fsync_interval_s: float | None = 5.0,
         background_flush: bool = True,
+        zstd_level: int = 1,
     ) -> None:
         if compression not in _COMPRESSION:
             raise UserError(f"unknown MCAP compression {compression!r} (use zstd, lz4 or none)")
@@ -96,6 +129,8 @@ class McapDeviceWriter:
             self._file = open(self.path, "xb")
         except FileExistsError:
             raise UserError(f"{self.path}: already exists; the MCAP writer never overwrites") from None
+        if compression == "zstd":
+            _set_zstd_level(int(zstd_level))
         self._lock = threading.RLock()
         self._writer = _McapWriter(self._file, chunk_size=chunk_size, compression=_COMPRESSION[compression])
         self._channels: dict[str, tuple[int, str]] = {}  # topic -> (channel id, schema name)
@@ -112,7 +147,7 @@ class McapDeviceWriter:
         base = {"device_name": device_name, "handdb_version": _handdb_version(),
                 "created_unix_ns": str(time.time_ns()), "created_monotonic_ns": str(time.monotonic_ns()),
                 "flush_interval_s": str(self.flush_interval_s), "chunk_size": str(chunk_size),
-                "compression": compression}
+                "compression": compression, "zstd_level": str(zstd_level)}
         self._writer.add_metadata("device", base)
         for name, record in (metadata or {}).items():
             self.add_metadata(name, record)

@@ -161,7 +161,9 @@ def plan(cfg: dict, out: Path) -> tuple[list[DaemonSpec], int, int | None, list,
         truth = {"motion": motion_spec, "t0_ns": t0_ns,
                  "glove_clock": ({"offset_ns": int(sim["glove_offset_ns"]),
                                   "drift_ppm": float(sim["glove_drift_ppm"]),
-                                  "definition": "device_ns = (host_ns - t0_ns) * (1 + drift_ppm*1e-6) + offset_ns"}
+                                  "definition": "requested of the emulator: device_ns = offset_ns + (host_ns - boot_ns) "
+                                                "* (1 + drift_ppm*1e-6); the glove file's metadata "
+                                                "holds what it applied"}
                                  if gkind == "sim" else {})}
     return daemons, t0_ns, end_ns, prompts, truth
 

@@ -267,6 +267,11 @@ class SessionReader:
                     host.append(dec["host_ns"])
                     poses.append(g["pose"])
                     labels.append(g["label"])
+        clock = dict(gt.get("glove_clock", {}))
+        for path in self.device_files("glove"):  # what the emulator actually injected, if it says
+            for name, rec in self.metadata(path).items():
+                if name in ("ground_truth", "glove_clock_truth"):
+                    clock.update({f"emulator_{k}": v for k, v in rec.items()})
         return GroundTruth(np.asarray(seq, np.int64), np.asarray(host, np.int64),
                            np.asarray(poses, float).reshape(-1, 27), np.asarray(labels, dtype=str),
-                           dict(gt.get("glove_clock", {})), dict(gt.get("motion", {})))
+                           clock, dict(gt.get("motion", {})))

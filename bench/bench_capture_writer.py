@@ -1,0 +1,117 @@
+"""Benchmark the session writer: throughput for 640x480 color + depth, CPU per recorded second,
+data at risk, and memory over a long (10-minute) recording.
+
+    .venv/bin/python bench/bench_capture_writer.py [--quick]
+
+Frames are rendered once by the simulator (30 distinct poses) and cycled, so the numbers are
+the writer path of the camera daemon (JPEG encode + RawImage depth + calibration + frame info +
+ground truth, MCAP chunking, ZSTD/LZ4 compression, flushes), not the renderer.  The process is
+pinned to one core.  Writes JSON to bench/results/capture_writer.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from capture.camera import CameraFrame  # noqa: E402
+from capture.camera_daemon import _write_frame  # noqa: E402
+from capture.mcap_writer import McapDeviceWriter  # noqa: E402
+
+
+def rss_mb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def make_frames(n: int = 30) -> list[CameraFrame]:
+    from capture.sim_motion import session_motion
+    from capture.sim_render import SimRenderer
+
+    motion = session_motion(20.0, seed=1)
+    r = SimRenderer(seed=1)
+    out = []
+    for k in range(n):
+        t = int(k * motion.duration_ns / n)
+        pose, label, fd = motion.at(t)
+        f = r.render(pose, fd)
+        out.append(CameraFrame(seq=k, host_ns=0, recv_ns=0, depth=f.depth, color=f.color,
+                               intrinsics=r.intrinsics, device_ns=0, exposure_us=8000.0,
+                               truth={"pose": pose, "label": label, "forearm_dir": fd}))
+    return out
+
+
+def run_writer(frames, n_frames: int, path: Path, compression: str, fmt: str, sample_every: int = 0):
+    fps = 30.0
+    rss = []
+    c0, w0 = time.process_time(), time.perf_counter()
+    with McapDeviceWriter(path, "camera", {"bench": {"n": str(n_frames)}}, compression=compression) as w:
+        for k in range(n_frames):
+            src = frames[k % len(frames)]
+            t = 10**12 + int(round(k * 1e9 / fps))
+            fr = CameraFrame(seq=k, host_ns=t, recv_ns=t + 3_000_000, depth=src.depth, color=src.color,
+                             intrinsics=src.intrinsics, device_ns=t, exposure_us=8000.0, truth=src.truth)
+            _write_frame(w, fr, fmt, 90)
+            if sample_every and k % sample_every == 0:
+                rss.append((k, rss_mb()))
+        stats = dict(w.stats)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    rec_s = n_frames / fps
+    return {"frames": n_frames, "recorded_s": rec_s, "wall_s": wall, "cpu_s": cpu,
+            "x_realtime": rec_s / wall, "cpu_s_per_recorded_s": cpu / rec_s,
+            "file_mb": path.stat().st_size / 1e6, "mb_per_recorded_s": path.stat().st_size / 1e6 / rec_s,
+            "max_at_risk_s": stats["max_at_risk_s"], "flushes": stats["flushes"], "rss_samples": rss}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="short runs (CI)")
+    args = ap.parse_args()
+    try:
+        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+    except (AttributeError, OSError):
+        pass
+    frames = make_frames(30)
+    n_tp = 300 if args.quick else 900
+    n_mem = 1800 if args.quick else 18000  # 1 min / 10 min at 30 fps
+    res = {"quick": args.quick, "size": "640x480", "fps": 30, "throughput": {}}
+    with tempfile.TemporaryDirectory() as td:
+        for comp in ("zstd", "lz4"):
+            for fmt in ("jpeg", "png"):
+                r = run_writer(frames, n_tp, Path(td) / f"tp_{comp}_{fmt}.mcap", comp, fmt)
+                res["throughput"][f"{comp}+{fmt}"] = r
+                print(f"{comp:4s} color={fmt:4s}: {r['x_realtime']:6.1f}x real time, "
+                      f"{r['cpu_s_per_recorded_s']:.3f} CPU s per recorded s, {r['mb_per_recorded_s']:.1f} MB/s "
+                      f"on disk, max data at risk {r['max_at_risk_s'] * 1e3:.0f} ms")
+        rss0 = rss_mb()
+        r = run_writer(frames, n_mem, Path(td) / "long.mcap", "zstd", "jpeg", sample_every=max(n_mem // 40, 1))
+        rs = np.array([v for _, v in r["rss_samples"]])
+        warm = rs[len(rs) // 10:] if len(rs) > 10 else rs
+        r.update(rss_start_mb=rss0, rss_after_warmup_mb=float(warm[0]), rss_end_mb=float(rs[-1]),
+                 rss_max_mb=float(rs.max()), rss_growth_mb=float(rs.max() - warm[0]))
+        res["long_recording"] = r
+        print(f"long recording: {r['recorded_s'] / 60:.1f} min recorded in {r['wall_s']:.0f} s, RSS "
+              f"{r['rss_after_warmup_mb']:.0f} -> max {r['rss_max_mb']:.0f} MB "
+              f"(growth {r['rss_growth_mb']:.1f} MB), max data at risk {r['max_at_risk_s'] * 1e3:.0f} ms")
+    res["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    out = Path(__file__).resolve().parent / "results" / "capture_writer.json"
+    out.parent.mkdir(exist_ok=True)
+    out.write_text(json.dumps(res, indent=1))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
