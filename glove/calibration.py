@@ -221,7 +221,7 @@ class Calibration:
         names = self.names
         coup = [
             {"sensor": names[i], "source": names[j], "gain": float(self.coupling[i, j])}
-            for i, j in zip(*np.nonzero(self.coupling))
+            for i, j in zip(*np.nonzero(self.coupling), strict=True)
         ]
         return {
             "format": FORMAT_NAME, "version": FORMAT_VERSION, "glove": self.glove,
@@ -405,7 +405,12 @@ def load_calibration(path: str | Path, flexion_sign: int = 1) -> Calibration:
             d = tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
             m = re.search(r"line (\d+)", str(e))
-            raise DataError(f"{p}:{m.group(1) if m else 1}: malformed TOML: {e}") from None
+            line = (
+                m.group(1)
+                if m
+                else (max(1, len(text.splitlines())) if "end of document" in str(e) else 1)
+            )
+            raise DataError(f"{p}:{line}: malformed TOML: {e}") from None
     else:
         try:
             d = json.loads(text)

@@ -230,7 +230,7 @@ class CyberGlove:
             ser.close()
             raise
         self._ser, self.n_sensors, self.fmt = ser, n, fmt
-        self._parser = StreamParser(fmt, lookahead=self.mode == "stream")
+        self._parser = StreamParser(fmt)
         lat = int(fmt.record_length * 10 * 1e9 / BAUDRATE)
         self._clock = ClockMapper(self.rate_error_ppm, known_latency_ns=lat)
         self._last_rx = time.monotonic_ns()

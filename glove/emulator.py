@@ -115,6 +115,10 @@ class GloveEmulator:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
+    def stall(self, seconds: float) -> None:
+        """The glove stops sending (and answering) for ``seconds`` without being unplugged."""
+        self._stall_until = time.monotonic_ns() + int(seconds * 1e9)
+
     def unplug(self, seconds: float) -> None:
         """Request an unplug now, for ``seconds`` (from another thread)."""
         self._unplug_request = float(seconds)
@@ -167,6 +171,7 @@ class GloveEmulator:
         self._ftdi_phase = now + int(rng.uniform(0, max(self.faults.ftdi_timer_ms, 1e-3)) * 1e6)
         self._next_k = None
         self._unplug_request = None
+        self._stall_until = 0
         self._next_unplug = (
             now + int(rng.exponential(self.faults.unplug_every_s) * 1e9)
             if self.faults.unplug_every_s > 0
@@ -308,6 +313,9 @@ class GloveEmulator:
 
     def _stream(self, now: int) -> None:
         if self.streaming is None:
+            return
+        if now < self._stall_until:
+            self._next_k = None
             return
         if self._next_k is None:
             self._next_k = self.device_ns(now) // self.period_ns + 1
@@ -487,7 +495,7 @@ class GloveEmulator:
                     data = os.read(self._master, 4096)
                 except (BlockingIOError, OSError):
                     data = b""
-                if data:
+                if data and now >= self._stall_until:
                     self._inbuf += data
                     self._commands(time.monotonic_ns())
 

@@ -28,7 +28,9 @@ The parser keeps every byte until it is part of a valid record or provably not:
 garbage, a truncated record or a lost header byte costs at most the record it
 damaged, and it reports how many bytes it skipped.  After any loss of sync, a
 candidate record is only accepted when the next record's first byte confirms
-the framing (``lookahead``; off for poll replies).
+the framing, if ``lookahead`` is set (off by default: a record followed by garbage
+would be lost).  A 16-bit candidate inside which another header + time stamp
+starts is a truncated record and is skipped.
 """
 
 from __future__ import annotations
@@ -200,11 +202,11 @@ class StreamParser:
     ----------
     fmt : the link format.
     lookahead : require the next record's first byte before accepting a record after a loss of
-        sync (streams: True; poll replies: False).
+        sync (stricter, but a record followed by garbage is then lost).
     headers : accepted 8-bit header bytes.
     """
 
-    def __init__(self, fmt: LinkFormat, lookahead: bool = True, headers: bytes = b"SG") -> None:
+    def __init__(self, fmt: LinkFormat, lookahead: bool = False, headers: bytes = b"SG") -> None:
         self.fmt = fmt
         self.lookahead = lookahead
         self.headers = frozenset(headers)
@@ -355,6 +357,14 @@ class StreamParser:
         if dev is None:
             return 1
         length = base + prefix
+        inner = b.find(HEADER_16, 1, length + h - 1)
+        if inner > 0:  # another record starts inside this one: this one was truncated
+            # (inside a valid record a header can only be followed by a value's low byte and a
+            # high byte <= 0x0F, never by two digits of a time stamp)
+            if len(b) < inner + h + 2:
+                return None
+            if bytes(b[inner + h : inner + h + 2]).isdigit():
+                return inner
         vals = np.frombuffer(bytes(b[h + prefix + TS16_BYTES : length]), dtype=">u2").astype(
             np.uint16
         )
