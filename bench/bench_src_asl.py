@@ -33,7 +33,7 @@ PAPER = {"src": 0.938, "src-bof": 0.901, "src-fourier": 0.83, "nn-joint": 0.83, 
 def confusion(labels, truth, pred):
     idx = {c: i for i, c in enumerate(labels)}
     cm = np.zeros((len(labels), len(labels)), dtype=int)
-    for t, p in zip(truth, pred):
+    for t, p in zip(truth, pred, strict=True):
         if p is not None:
             cm[idx[t], idx[p]] += 1
     return cm
@@ -60,7 +60,7 @@ def main(argv=None) -> int:
         preds = rec.predict(test)
         t_pred = (time.perf_counter() - t0) / max(1, len(test))
         errs = Counter(p.error for p in preds if p.error)
-        ok = [p.label == s.label for p, s in zip(preds, test) if not p.error]
+        ok = [p.label == s.label for p, s in zip(preds, test, strict=True) if not p.error]
         acc = sum(ok) / len(test)
         cm = confusion(labels, [s.label for s in test], [p.label for p in preds])
         cms[name] = cm
@@ -91,7 +91,7 @@ def _plot(cms, labels, out, path):
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.2 * rows), squeeze=False)
     for ax in axes.ravel():
         ax.axis("off")
-    for ax, (name, cm) in zip(axes.ravel(), cms.items()):
+    for ax, (name, cm) in zip(axes.ravel(), cms.items(), strict=False):
         ax.axis("on")
         norm = cm / np.maximum(cm.sum(1, keepdims=True), 1)
         ax.imshow(norm, cmap="Blues", vmin=0, vmax=1)

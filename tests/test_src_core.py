@@ -88,7 +88,7 @@ def test_ksvd_error_decreases_every_iteration_and_updates_negative_atoms():
     X = D0 @ G0 + 0.01 * rng.normal(size=(20, 300))
     D, G, err = ksvd(X, 30, 3, 12, seed=1)
     assert len(err) == 13
-    assert all(b <= a + 1e-9 for a, b in zip(err, err[1:]))
+    assert all(b <= a + 1e-9 for a, b in zip(err, err[1:], strict=False))
     assert err[-1] < 0.6 * err[0]
     assert np.allclose(np.linalg.norm(D, axis=0), 1.0)
     assert np.linalg.norm(X - D @ G) == pytest.approx(err[-1], rel=1e-9)

@@ -93,7 +93,7 @@ def ksvd(X: np.ndarray, n_atoms: int, n_nonzero: int = 4, n_iter: int = 10, seed
         if len(unused):
             err = np.sum(R ** 2, axis=0)
             worst = np.argsort(-err)[: len(unused)]
-            for j, s_idx in zip(unused, worst):
+            for j, s_idx in zip(unused, worst, strict=True):
                 v = X[:, s_idx]
                 nv = np.linalg.norm(v)
                 if nv > 1e-12:
