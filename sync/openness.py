@@ -1,0 +1,113 @@
+"""Openness signals of the hand, one per stream, on a common 0 (fist) .. 1 (open hand) scale.
+
+Glove side: how far the fingertips reach from the wrist in the palm plane
+(forward kinematics of the glove's model angles), placed on the line from the
+reference fist (0) to the reference open hand (1) of ``dbtools.refposes``: an
+absolute scale, and nearly linear in what the camera sees (the mean finger
+flexion is not: the silhouette barely changes in the first third of an
+opening, while the fingers are still curled inside the fist's outline).
+
+Camera side, from depth alone: the nearest silhouette (``dbtools.silhouette``)
+and its convex-hull deficit ``1 - area / hull_area`` (a fist is almost
+convex, spread fingers leave large gaps between them), plus its area beyond
+the palm's inscribed circle, for diagnostics.  The camera scale depends on
+the camera and the hand, so it is normalised by the levels of the gesture
+that was found (``normalise``).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Iterable, Sequence
+
+import cv2
+import numpy as np
+
+from dbtools.fk import forward_kinematics
+from dbtools.handmodel import N_ANGLES, N_POSE, N_WRIST, TIP_POINTS
+from dbtools.refposes import reference_angles
+from dbtools.silhouette import SegmentationError, inscribed_circle, nearest_silhouette
+
+__all__ = ["glove_openness", "camera_features", "camera_openness", "normalise"]
+
+def _extension(angles: np.ndarray) -> np.ndarray:
+    """Mean distance (mm) of the five fingertips from the wrist in the palm plane (hand-frame x, y)."""
+    poses = np.zeros(angles.shape[:-1] + (N_POSE,))
+    poses[..., N_WRIST:] = angles
+    tips = forward_kinematics(poses)[..., list(TIP_POINTS), :2]
+    return np.linalg.norm(tips, axis=-1).mean(axis=-1)
+
+
+_FIST_EXT = float(_extension(reference_angles("fist")[None])[0])
+_OPEN_EXT = float(_extension(reference_angles("open")[None])[0])
+
+
+def glove_openness(angles: np.ndarray) -> np.ndarray:
+    """Openness of glove model angles: fingertip extension in the palm plane.
+
+    The mean distance of the fingertips from the wrist, projected on the palm
+    plane (forward kinematics of the hand model), is what a camera facing the
+    palm sees of the hand opening; it is placed on the line from the reference
+    fist (0) to the reference open hand (1).
+
+    Parameters
+    ----------
+    angles : (N, 21) joint angles, radians (model order ``ANGLE_DOF``).
+
+    Returns
+    -------
+    (N,) float: 0 at the reference fist, 1 at the reference open hand (not clipped).
+    """
+    a = np.asarray(angles, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != N_ANGLES:
+        raise ValueError(f"glove angles must have shape (N, {N_ANGLES}), got {a.shape}")
+    return (_extension(a) - _FIST_EXT) / (_OPEN_EXT - _FIST_EXT)
+
+
+def camera_features(depth: np.ndarray, tau_m: float = 0.25) -> tuple[float, float, float]:
+    """(hull deficit, area beyond the palm circle / r^2, area in px) of one depth frame.
+
+    ``depth`` (H, W) uint16 mm or float metres, 0 = no reading.  NaNs when no
+    silhouette can be cut (no hand in view).
+    """
+    try:
+        mask = nearest_silhouette(depth, tau_m)
+    except SegmentationError:
+        return float("nan"), float("nan"), float("nan")
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    c = max(contours, key=cv2.contourArea)
+    area = float(np.count_nonzero(mask))
+    hull = float(cv2.contourArea(cv2.convexHull(c)))
+    deficit = 1.0 - min(cv2.contourArea(c) / hull, 1.0) if hull > 0 else float("nan")
+    cx, cy, r = inscribed_circle(mask)
+    yy, xx = np.nonzero(mask)
+    beyond = float(np.count_nonzero(np.hypot(xx - cx, yy - cy) > 1.6 * r)) / max(r * r, 1.0)
+    return deficit, beyond, area
+
+
+def camera_openness(depths: Iterable[np.ndarray] | Sequence[np.ndarray] | Callable[[int], np.ndarray],
+                    indices: Sequence[int] | None = None, tau_m: float = 0.25) -> np.ndarray:
+    """Raw camera openness (convex-hull deficit, about 0.1 fist .. 0.5 open) of depth frames.
+
+    Parameters
+    ----------
+    depths : iterable of (H, W) depth frames, or a callable ``depth(i)`` used with ``indices``.
+    indices : frame indices to evaluate when ``depths`` is a callable.
+
+    Returns
+    -------
+    (N,) float, NaN where no silhouette was found.
+    """
+    if callable(depths):
+        if indices is None:
+            raise ValueError("camera_openness: a depth callable needs the frame indices")
+        frames: Iterable[np.ndarray] = (depths(int(i)) for i in indices)
+    else:
+        frames = depths
+    return np.array([camera_features(d, tau_m)[0] for d in frames], dtype=np.float64)
+
+
+def normalise(signal: np.ndarray, low: float, high: float) -> np.ndarray:
+    """Map ``low`` -> 0 and ``high`` -> 1 (linear, not clipped; NaNs kept)."""
+    if not np.isfinite(low) or not np.isfinite(high) or high == low:
+        raise ValueError(f"cannot normalise between {low} and {high}")
+    return (np.asarray(signal, dtype=np.float64) - low) / (high - low)
