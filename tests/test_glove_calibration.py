@@ -70,10 +70,22 @@ def test_asr_two_point_round_trip_and_known_answer(tmp_path):
 @pytest.mark.parametrize(
     "content,suffix,line",
     [
-        ('{"format": "handdb-glove-calibration",\n "version": 1,\n "n_sensors": 22,\n "gain": [1, 2],\n}', ".json", 5),
-        ('{"format": "handdb-glove-calibration",\n "version": 1,\n "n_sensors": 22,\n "gain": [1, 2]\n}', ".json", 4),
+        (
+            '{"format": "handdb-glove-calibration",\n "version": 1,\n "n_sensors": 22,\n "gain": [1, 2],\n}',
+            ".json",
+            5,
+        ),
+        (
+            '{"format": "handdb-glove-calibration",\n "version": 1,\n "n_sensors": 22,\n "gain": [1, 2]\n}',
+            ".json",
+            4,
+        ),
         ('{"format": "something-else"}', ".json", 1),
-        ('format = "handdb-glove-calibration"\nversion = 1\nn_sensors = 22\ngain = [1, 2\n', ".toml", 4),
+        (
+            'format = "handdb-glove-calibration"\nversion = 1\nn_sensors = 22\ngain = [1, 2\n',
+            ".toml",
+            4,
+        ),
         ('format = "handdb-glove-calibration"\nversion = 7\n', ".toml", 2),
         ("0.3:46 -0.5:164\n0.3:46 -0.5:50\n", ".cal", 2),
         ("0.3:46 -0.5:164\nhello world\n", ".cal", 2),
@@ -95,7 +107,13 @@ def _poses():
     names = ["fist", "open", *XU_POSTURES]
     a = np.array([reference_pose(n)[6:] for n in names])
     rng = np.random.default_rng(3)
-    extra = np.column_stack([rng.uniform(-0.2, 0.3, len(a)), rng.uniform(-0.6, 0.6, len(a)), rng.uniform(-0.3, 0.3, len(a))])
+    extra = np.column_stack(
+        [
+            rng.uniform(-0.2, 0.3, len(a)),
+            rng.uniform(-0.6, 0.6, len(a)),
+            rng.uniform(-0.3, 0.3, len(a)),
+        ]
+    )
     return a, extra
 
 
@@ -112,7 +130,11 @@ def test_fit_recovers_true_calibration(n):
     fit, rep = fit_calibration(u, a, e, ridge=1e-8)
     np.testing.assert_allclose(fit.gain, cal.gain, rtol=1e-4)
     np.testing.assert_allclose(fit.coupling, cal.coupling, atol=1e-4)
-    measured = [nm for nm in ANGLE_DOF if nm != "thumb_mcp_abd" and not (n == 18 and nm.endswith("dip_flex"))]
+    measured = [
+        nm
+        for nm in ANGLE_DOF
+        if nm != "thumb_mcp_abd" and not (n == 18 and nm.endswith("dip_flex"))
+    ]
     assert max(rep.sensor_rms.values()) < 1e-6
     assert max(rep.joint_rms[nm] for nm in measured if "abd" not in nm) < 1e-6
     # with sensor noise the residual shows up, per joint

@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 
 from glove.clock import ClockMapper
-from glove.protocol import LinkFormat, ParseEvent, Record, StreamParser, encode_record, format_time16, parse_time16
+from glove.protocol import (
+    LinkFormat,
+    ParseEvent,
+    Record,
+    StreamParser,
+    encode_record,
+    format_time16,
+    parse_time16,
+)
 
 FORMATS = [
     LinkFormat("8bit", 22, True, True),
@@ -54,7 +62,9 @@ def test_faults_cost_at_most_the_damaged_record(fmt):
             g[g == ord("e")] = 1
             stream += bytes(g)
         if 0.1 <= u < 0.2:  # truncated
-            stream += r[: int(rng.integers(2, len(r)))]  # (a lone header + a headless record IS a record)
+            stream += r[
+                : int(rng.integers(2, len(r)))
+            ]  # (a lone header + a headless record IS a record)
             damaged += 1
             continue
         if 0.2 <= u < 0.25:  # header byte lost

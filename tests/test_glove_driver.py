@@ -1,0 +1,196 @@
+"""The CyberGlove driver against the emulator through a real pty (no mocks), and bad ports."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import threading
+import time
+import tty
+
+import numpy as np
+import pytest
+from conftest import shared_subdir
+from test_glove_map import load_libras
+
+from dbtools import glovemap as gm
+from dbtools.errors import DeviceError
+from glove.calibration import Calibration
+from glove.cyberglove import CyberGlove
+from glove.emulator import GloveEmulator
+from glove.faults import Faults
+from glove.samples import GloveSample
+
+
+def _collect(g, seconds, until=None):
+    samples, events = [], []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        for it in g.poll(0.02):
+            (samples if isinstance(it, GloveSample) else events).append(it)
+        if until and until(samples, events):
+            break
+    return samples, events
+
+
+class _Playback:
+    """Pose source playing model poses one per 10 ms."""
+
+    def __init__(self, angles, extras):
+        self.a, self.e = angles, extras
+
+    def __call__(self, t_ns):
+        k = min(int(t_ns // 10_000_000), len(self.a) - 1)
+        return self.a[k], self.e[k]
+
+
+@pytest.fixture(scope="module")
+def libras_model(shared_data):
+    s = load_libras(shared_subdir(shared_data, "libras-cyberglove"))
+    return gm.sensor22_to_model(s)
+
+
+@pytest.mark.parametrize("protocol,n", [("8bit", 22), ("16bit", 22), ("8bit", 18), ("16bit", 18)])
+def test_libras_round_trip_through_pty(libras_model, protocol, n):
+    """LIBRAS angles -> inverse calibration -> emulator -> pty -> driver -> calibration."""
+    a, e = libras_model
+    cal = Calibration.default(22, flexion_sign=1)
+    # keep the poses inside what the glove's sensors can represent (u in 0..1)
+    u = cal.u_from_sensor_angles(cal.sensor_angles_from_model(a, e))
+    ok = np.all((u > 0.0) & (u < 1.0), axis=1)
+    a, e = a[ok][:250], e[ok][:250]
+    caln = cal.with_sensors(n)
+    with GloveEmulator(_Playback(a, e), n_sensors=n, calibration=caln) as emu:
+        g = CyberGlove(str(emu.path), protocol=protocol)
+        g.open()
+        assert g.n_sensors == n
+        samples, events = _collect(g, 1.2)
+        g.close()
+    assert len(samples) > 50
+    assert not [ev for ev in events if ev.kind in ("gap", "resync", "bad_record")]
+    truth = emu.truth
+    t_by_dev = dict(zip(truth.device_ns, truth.t_ns, strict=True))
+    raw_max = 254 if protocol == "8bit" else 4094
+    q = caln.quantisation_rad(raw_max)
+    for s in samples:
+        t = t_by_dev[s.device_ns] - emu.t0_ns
+        k = min(int(t // 10_000_000), len(a) - 1)
+        sens = caln.sensor_angles(s.raw.astype(float) / 1.0 * 0 + (s.raw - 1.0) / (raw_max - 1.0))
+        true_sens = caln.sensor_angles_from_model(a[k], e[k])
+        assert np.all(np.abs(sens - true_sens) <= q + 1e-9)
+        if n == 22:
+            got, _ = caln.raw_to_model(s.raw, raw_max)
+            assert np.max(np.abs(got - a[k]) * (np.arange(21) != 3)) < 4 * q.max()
+    # timestamps: sequence numbers consecutive, mapped times monotonic and close to truth
+    assert [s.seq for s in samples] == list(range(len(samples)))
+    err = np.array([s.time_ns - t_by_dev[s.device_ns] for s in samples[20:]]) / 1e6
+    assert np.percentile(np.abs(err), 90) < 3.0
+
+
+def test_poll_mode_and_status():
+    with GloveEmulator(n_sensors=18) as emu:
+        g = CyberGlove(str(emu.path), mode="poll", rate_hz=50)
+        g.open()
+        samples, _ = _collect(g, 0.5)
+        g.close()
+    assert len(samples) > 10
+    assert all(s.status & 1 for s in samples)
+    assert any(c.startswith(b"G") for c in emu.commands_seen)
+
+
+def test_unplug_replug_and_silence_detected():
+    with GloveEmulator(faults=Faults()) as emu:
+        g = CyberGlove(str(emu.path))
+        g.open()
+        _collect(g, 0.3)
+        t_unplug = time.monotonic_ns()
+        emu.unplug(0.3)
+        s, ev = _collect(
+            g, 3.0, until=lambda s, e: any(x.kind == "reconnected" for x in e) and len(s) > 20
+        )
+        kinds = [x.kind for x in ev]
+        assert "disconnected" in kinds or "silent" in kinds
+        first = next(x for x in ev if x.kind in ("disconnected", "silent"))
+        assert (
+            first.host_ns - t_unplug < 100_000_000 + 20_000_000
+        )  # within ~100 ms (+ the emulator's drain)
+        assert "reconnected" in kinds and len(s) > 20
+        assert s[-1].connection == 1
+        # a glove that goes silent without being unplugged
+        t_stall = time.monotonic_ns()
+        emu.stall(0.5)
+        s2, ev2 = _collect(
+            g, 3.0, until=lambda s, e: any(x.kind == "reconnected" for x in e) and len(s) > 5
+        )
+        silent = [x for x in ev2 if x.kind == "silent"]
+        assert silent and silent[0].host_ns - t_stall < 150_000_000
+        assert any(x.kind == "reconnected" for x in ev2) and len(s2) > 5
+        g.close()
+
+
+def test_no_such_port():
+    with pytest.raises(DeviceError, match="no such serial port"):
+        CyberGlove("/dev/does-not-exist-glove").open()
+
+
+def test_nothing_answers():
+    m, s = os.openpty()
+    tty.setraw(s)
+    try:
+        with pytest.raises(DeviceError, match="no answer"):
+            CyberGlove(os.ttyname(s), reply_timeout_s=0.2).open()
+    finally:
+        os.close(m)
+        os.close(s)
+
+
+def test_something_else_answers():
+    m, s = os.openpty()
+    tty.setraw(s)
+    stop = threading.Event()
+
+    def modem():
+        while not stop.is_set():
+            try:
+                if os.read(m, 100):
+                    os.write(m, b"OK\r\n")
+            except OSError:
+                return
+
+    th = threading.Thread(target=modem, daemon=True)
+    th.start()
+    try:
+        with pytest.raises(DeviceError, match="not a CyberGlove reply"):
+            CyberGlove(os.ttyname(s), reply_timeout_s=0.2).open()
+    finally:
+        stop.set()
+        os.close(s)
+        os.close(m)
+
+
+def test_permission_denied():
+    """A port the user may not open (root: run the child without the DAC-override capabilities)."""
+    import shutil
+
+    m, s = os.openpty()
+    path = os.ttyname(s)
+    os.chmod(path, 0o000)
+    cmd = [
+        sys.executable,
+        "-c",
+        f"from glove.cyberglove import CyberGlove; CyberGlove({path!r}).open()",
+    ]
+    if os.geteuid() == 0:
+        if not shutil.which("setpriv"):
+            os.close(m)
+            os.close(s)
+            pytest.skip("running as root without setpriv: cannot make a port unreadable")
+        cmd = ["setpriv", "--bounding-set=-dac_override,-dac_read_search", *cmd]
+    try:
+        r = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    finally:
+        os.close(m)
+        os.close(s)
+    assert r.returncode != 0
+    assert "permission denied" in r.stderr, r.stderr[-500:]
