@@ -211,7 +211,7 @@ class HandFitter:
         if m.shape != d.shape:
             raise ValueError(f"mask is {m.shape[1]}x{m.shape[0]} but the depth is {d.shape[1]}x{d.shape[0]}")
         m = m & (d > 0)
-        cloud = self._cloud(d, m)
+        cloud = self._cloud(d, m, strided=mask is None)
         tm["segment"] = (time.perf_counter() - t0) * 1e3
         if len(cloud) < p.min_points:
             nan.flags, nan.message = FLAG_FEW_POINTS, f"only {len(cloud)} depth points on the hand"
@@ -273,11 +273,11 @@ class HandFitter:
         out[::k, ::k] = small
         return out
 
-    def _cloud(self, d: np.ndarray, m: np.ndarray) -> np.ndarray:
+    def _cloud(self, d: np.ndarray, m: np.ndarray, strided: bool) -> np.ndarray:
         """Back-projected mask pixels (N, 3) mm, thinned on a pixel grid to <= max_points."""
         vs, us = np.nonzero(m)
         n = len(vs)
-        k = max(1, int(self.params.seg_stride))
+        k = max(1, int(self.params.seg_stride)) if strided else 1
         if n > self.params.max_points:
             step = k * int(np.ceil(np.sqrt(n / self.params.max_points)))
             keep = (vs % step == 0) & (us % step == 0)

@@ -84,6 +84,8 @@ def initial_hypotheses(depth_mm: np.ndarray, mask: np.ndarray, intr: Intrinsics,
         if near.sum() < 10:
             near = sub
         local = pts[near]
+        if len(local) < 3:
+            continue
         _, _, lvt = np.linalg.svd(local - local.mean(0), full_matrices=False)
         n = lvt[2] if lvt[2][2] > 0 else -lvt[2]  # palm normal, pointing away from the camera
         y0 = sign * a1

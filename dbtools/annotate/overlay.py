@@ -56,13 +56,13 @@ def overlay(image: np.ndarray, uv: np.ndarray | None, mask: np.ndarray | None,
         for k in range(5):
             chain = p[4 * k: 4 * k + 4]
             c = DIGIT_BGR[k]
-            for a, b in zip(chain[:-1], chain[1:]):
+            for a, b in zip(chain[:-1], chain[1:], strict=False):
                 cv2.line(out, tuple(a), tuple(b), c, 2, cv2.LINE_AA, shift=2)
             for j, q in enumerate(chain):
                 cv2.circle(out, tuple(q), 4 * (4 if j == 3 else 3), c, -1, cv2.LINE_AA, shift=2)
             wrist = chain[0] if wrist is None else wrist
         bases = p[[0, 4, 8, 12, 16]]
-        for a, b in zip(bases[1:-1], bases[2:]):
+        for a, b in zip(bases[1:-1], bases[2:], strict=False):
             cv2.line(out, tuple(a), tuple(b), (200, 200, 200), 1, cv2.LINE_AA, shift=2)
     return out
 
@@ -93,7 +93,7 @@ def contact_strip(tiles: list[np.ndarray], captions: list[str], tile_h: int = 24
     if not tiles:
         raise ValueError("contact_strip needs at least one tile")
     row = []
-    for t, cap in zip(tiles, captions):
+    for t, cap in zip(tiles, captions, strict=False):
         s = tile_h / t.shape[0]
         im = cv2.resize(t, (max(1, int(round(t.shape[1] * s))), tile_h), interpolation=cv2.INTER_AREA)
         bar = np.full((22, im.shape[1], 3), 30, np.uint8)

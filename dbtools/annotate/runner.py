@@ -24,10 +24,16 @@ from typing import Callable, Iterable
 import cv2
 import numpy as np
 
-from dbtools.annotate.fit import FLAG_ALIGNED_EXCLUDED, FLAG_NO_ANGLES, FitParams, FitResult, HandFitter
+from dbtools.annotate.fit import (
+    FLAG_ALIGNED_EXCLUDED,
+    FLAG_NO_ANGLES,
+    FitParams,
+    FitResult,
+    HandFitter,
+)
 from dbtools.annotate.overlay import contact_strip, crop_box, depth_to_bgr, overlay
 from dbtools.annotate.render import render_mask
-from dbtools.annotate.table import DEPTH_UV_COLUMNS, COLOR_UV_COLUMNS, decode_mask, result_row
+from dbtools.annotate.table import COLOR_UV_COLUMNS, DEPTH_UV_COLUMNS, decode_mask, result_row
 from dbtools.camera import Intrinsics
 from dbtools.handmodel import DEFAULT_MODEL, N_ANGLES, N_POSE, HandModel
 from dbtools.silhouette import SegmentationError
@@ -46,11 +52,11 @@ class Annotator:
     """
 
     def __init__(self, intrinsics: Intrinsics, model: HandModel = DEFAULT_MODEL,
-                 params: FitParams = FitParams(), depth_scale_mm: float | None = None,
+                 params: FitParams | None = None, depth_scale_mm: float | None = None,
                  segmenter: str = "auto") -> None:
         if segmenter not in SEGMENTERS:
             raise ValueError(f"segmenter must be one of {', '.join(SEGMENTERS)}, got {segmenter!r}")
-        self.fitter = HandFitter(intrinsics, model, params, depth_scale_mm)
+        self.fitter = HandFitter(intrinsics, model, params or FitParams(), depth_scale_mm)
         self.segmenter = segmenter
         self._extractor = None
         self.prev: np.ndarray | None = None

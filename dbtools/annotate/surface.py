@@ -23,7 +23,14 @@ import numpy as np
 from scipy.spatial import ConvexHull
 
 from dbtools.fk import forward_kinematics
-from dbtools.handmodel import DEFAULT_MODEL, N_ANGLES, N_POSE, N_WRIST, PALM_HALF_THICKNESS, HandModel
+from dbtools.handmodel import (
+    DEFAULT_MODEL,
+    N_ANGLES,
+    N_POSE,
+    N_WRIST,
+    PALM_HALF_THICKNESS,
+    HandModel,
+)
 
 #: part ids of the rendered masks, the same order as the simulator's ``PART_NAMES``
 MASK_PARTS = ("background", "forearm", "palm", "thumb", "index", "middle", "ring", "little")

@@ -59,16 +59,16 @@ def result_row(result: FitResult, frame_index: int, frame_seq: int, frame_time_n
                  "frame_time_ns": int(frame_time_ns), "flags": int(result.flags),
                  "ok": bool((result.flags & EXCLUDE_FLAGS) == 0)}
     row["status"] = "ok" if row["ok"] else ",".join(flag_names(result.flags))
-    row.update(zip(WRIST_COLUMNS, map(float, result.pose[:6])))
-    row.update(zip(ANGLE_COLUMNS, map(float, result.pose[6:])))
-    row.update(zip(CAMERA_COLUMNS, map(float, result.joints.reshape(-1))))
+    row.update(zip(WRIST_COLUMNS, map(float, result.pose[:6]), strict=False))
+    row.update(zip(ANGLE_COLUMNS, map(float, result.pose[6:]), strict=False))
+    row.update(zip(CAMERA_COLUMNS, map(float, result.joints.reshape(-1)), strict=False))
     if np.all(np.isfinite(result.joints)) and np.all(result.joints[:, 2] > 0):
         duv = project_points(result.joints, depth_intrinsics)
         cuv = project_points(result.joints, color_intrinsics or depth_intrinsics, color_extrinsic)
     else:
         duv = cuv = np.full((len(POINT_NAMES), 2), np.nan)
-    row.update(zip(DEPTH_UV_COLUMNS, map(float, duv.reshape(-1))))
-    row.update(zip(COLOR_UV_COLUMNS, map(float, cuv.reshape(-1))))
+    row.update(zip(DEPTH_UV_COLUMNS, map(float, duv.reshape(-1)), strict=False))
+    row.update(zip(COLOR_UV_COLUMNS, map(float, cuv.reshape(-1)), strict=False))
     row.update({"residual_mm": float(result.residual_mm), "coverage": float(result.coverage),
                 "explained": float(result.explained), "n_points": int(result.n_points),
                 "init": result.init, "fit_ms": float(result.timings_ms.get("total", np.nan)),

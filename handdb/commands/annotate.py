@@ -1,0 +1,133 @@
+"""``handdb annotate SESSION``: fit the glove-posed hand model to every depth frame."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from dbtools.errors import DataError, UserError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("annotate", help="fit the hand model to each depth frame -> annotations.parquet",
+                       description="Per frame: segment the hand, back-project it, fit the wrist pose "
+                       "(6 DoF) of the hand model posed with the aligned glove angles (open3d "
+                       "point-to-plane ICP), optionally refine a few finger angles; write 3-D joints, "
+                       "2-D keypoints, rendered masks and fit quality into SESSION/annotations.parquet.")
+    p.add_argument("session", metavar="SESSION", help="session folder with aligned.parquet (handdb sync)")
+    p.add_argument("--preview", type=int, default=0, metavar="N",
+                   help="write overlays of N evenly spread frames and worst.png into SESSION/annotate_preview/")
+    p.add_argument("--segmenter", choices=("auto", "nearest", "handseg"), default="auto",
+                   help="hand segmentation: handseg with nearest-silhouette fallback (auto), or one of them")
+    p.add_argument("--refine", default="", metavar="NAMES",
+                   help="comma-separated joint angles refined around the glove ('default': MCP flexion/"
+                   "abduction and thumb TM); empty = none")
+    p.add_argument("--refine-bound-deg", type=float, default=15.0, metavar="DEG")
+    p.add_argument("--max-residual-mm", type=float, default=7.0, metavar="MM",
+                   help="a fit with a larger RMS residual is flagged high_residual")
+    p.add_argument("--hand-scale", type=float, default=1.0, metavar="S", help="hand model scale")
+    p.add_argument("--limit", type=int, default=0, metavar="N", help="annotate only the first N frames")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from dataclasses import asdict
+
+    import numpy as np
+    import pandas as pd
+
+    from capture.session import SessionReader
+    from dbtools import aligned as AL
+    from dbtools.annotate.fit import FLAG_NAMES, FitParams
+    from dbtools.annotate.refine import DEFAULT_REFINE
+    from dbtools.annotate.runner import Annotator, annotate_frames, write_previews
+    from dbtools.annotate.table import FILENAME, write_annotations
+    from dbtools.handmodel import ANGLE_DOF, HandModel
+
+    folder = Path(args.session)
+    reader = SessionReader(folder)
+    apath = folder / "aligned.parquet"
+    if not apath.exists():
+        raise UserError(f"{apath}: not found (run `handdb sync {folder}` first)")
+    try:
+        aligned = pd.read_parquet(apath)
+    except Exception as e:
+        raise DataError(f"{apath}: not a readable parquet file ({e})") from None
+    AL.validate(aligned, str(apath))
+    if args.refine.strip() == "default":
+        refine = DEFAULT_REFINE
+    else:
+        refine = tuple(n.strip() for n in args.refine.split(",") if n.strip())
+    bad = [n for n in refine if n not in ANGLE_DOF]
+    if bad:
+        raise UserError(f"--refine: unknown joint angle(s) {', '.join(bad)}")
+    if args.preview < 0:
+        raise UserError("--preview must be >= 0")
+    try:
+        model = HandModel(scale=args.hand_scale)
+    except ValueError as e:
+        raise UserError(f"--hand-scale: {e}") from None
+    params = FitParams(refine=refine, refine_bound_deg=args.refine_bound_deg,
+                       max_residual_mm=args.max_residual_mm)
+
+    by_seq = {int(s): i for i, s in enumerate(aligned["frame_seq"].to_numpy())}
+    angles = AL.angles_of(aligned)
+    flags = aligned["flags"].to_numpy()
+
+    def angles_for(frame, i):
+        j = by_seq.get(int(frame.seq))
+        if j is None:
+            return None, False
+        return angles[j], bool(flags[j] & AL.EXCLUDE_FLAGS)
+
+    def frames():
+        for k, fr in enumerate(reader.frames()):
+            if args.limit and k >= args.limit:
+                return
+            yield fr
+
+    first = next(iter(reader.frames(color=False)), None)
+    if first is None:
+        raise DataError(f"{folder}: the session has no camera frames")
+    intr = first.intrinsics
+    annotator = Annotator(intr, model, params, segmenter=args.segmenter)
+
+    def progress(i, res):
+        if i % 50 == 0:
+            print(f"  frame {i}: {'ok' if res.ok else res.message}", file=sys.stderr)
+
+    rows = annotate_frames(frames(), angles_for, annotator, progress=progress)
+    if not rows:
+        raise DataError(f"{folder}: no frames were annotated")
+    meta = {"session": str(folder), "params": asdict(params), "segmenter": args.segmenter,
+            "hand_scale": args.hand_scale, "intrinsics": intr.to_dict(), "versions": _versions()}
+    out = write_annotations(folder / FILENAME, rows, meta)
+    table = pd.DataFrame(rows)
+    n_bad = int((~table["ok"]).sum())
+    print(f"{out}: {len(table)} frames, {len(table) - n_bad} good, {n_bad} flagged "
+          f"(excluded from builds by default)")
+    for bit, name in FLAG_NAMES.items():
+        k = int(((table["flags"].to_numpy() & bit) != 0).sum())
+        if k:
+            print(f"  {name}: {k}")
+    good = table[table["ok"]]
+    if len(good):
+        print(f"  residual (good fits): median {np.median(good['residual_mm']):.2f} mm, "
+              f"fit time median {np.median(table['fit_ms']):.0f} ms")
+    if args.preview:
+        paths = write_previews(frames(), table, folder / "annotate_preview", args.preview, intr)
+        print(f"  previews: {len(paths)} images in {folder / 'annotate_preview'}")
+    return 0
+
+
+def _versions() -> dict:
+    import numpy as np
+    import open3d as o3d
+
+    try:
+        from importlib.metadata import version
+
+        handdb = version("handdb")
+    except Exception:
+        handdb = "unknown"
+    return {"handdb": handdb, "open3d": o3d.__version__, "numpy": np.__version__}
