@@ -306,7 +306,7 @@ class Database:
         row = self.table.iloc[i]
         vals = row.to_numpy()
         cols = self.table.columns
-        d = dict(zip(cols, vals))
+        d = dict(zip(cols, vals, strict=True))
         pose = np.array([d[c] for c in F.POSE_COLUMNS], dtype=np.float64)
         pos = np.array([d[c] for c in F.POSITION_COLUMNS], dtype=np.float64).reshape(N_POINTS, 3)
         return Sample(self.root, d, pose, pos)

@@ -223,8 +223,7 @@ def _dist_below(X, i, s, g, lim):
     return t
 
 
-@nb.njit(cache=True, parallel=True)
-def _fps_loop(X, g, first, second, max_k, eps, n_chunks):
+def _fps_loop_py(X, g, first, second, max_k, eps, n_chunks):
     n = X.shape[0]
     n_par = X.shape[1] // g
     order = np.empty(max_k, np.int64)
@@ -300,6 +299,12 @@ def _fps_loop(X, g, first, second, max_k, eps, n_chunks):
         if mind[i] > disp:
             disp = mind[i]
     return order[:k], ins[:k], disp, stop, meas.sum()
+
+
+# one body, two compilations: threads pay off only on large inputs
+_fps_loop_par = nb.njit(cache=True, parallel=True)(_fps_loop_py)
+_fps_loop_serial = nb.njit(cache=True)(_fps_loop_py)
+_PARALLEL_MIN_WORK = 400_000  # N * D below which the serial kernel is faster
 
 
 @dataclass
@@ -418,7 +423,8 @@ def low_dispersion_sample(X: np.ndarray, *, group: int = 1, epsilon: float = 0.0
     perm = np.argsort(-Xg.var(axis=0).sum(axis=1), kind="stable")
     X = np.ascontiguousarray(Xg[:, perm, :].reshape(n, -1))
     k = n if max_samples is None else min(n, int(max_samples))
-    order, ins, disp, stop, meas = _fps_loop(X, group, i, j, k, float(epsilon), _N_CHUNKS)
+    loop = _fps_loop_par if X.size >= _PARALLEL_MIN_WORK else _fps_loop_serial
+    order, ins, disp, stop, meas = loop(X, group, i, j, k, float(epsilon), _N_CHUNKS)
     t2 = time.perf_counter()
     reason = {0: "max_samples", 1: "epsilon", 2: "exhausted"}[int(stop)]
     if reason == "max_samples" and k == n:

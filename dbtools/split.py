@@ -51,7 +51,7 @@ def contiguous_split(db: Database, ratio: float, gap: int = 0) -> tuple[np.ndarr
     keys = np.char.add(np.char.add(label[order].astype(str), "\x01"), seq[order].astype(str))
     starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]]) if len(order) else np.zeros(0, int)
     bounds = np.r_[starts, len(order)]
-    for a, b in zip(bounds[:-1], bounds[1:]):
+    for a, b in zip(bounds[:-1], bounds[1:], strict=True):
         g = order[a:b]
         n_train = int(np.floor(ratio * len(g) + 0.5))
         train.append(g[:n_train])
@@ -115,7 +115,7 @@ def split_database(db_path: str | Path, train_out: str | Path, test_out: str | P
     try:
         staged.append((stage_subset(db, tr, train_out, split="train", params=params), train_out))
         staged.append((stage_subset(db, te, test_out, split="test", params=params), test_out))
-        for tmp, out in staged:
+        for _tmp, out in staged:
             check_output_folder(out)
         for tmp, out in staged:
             os.replace(tmp, out)
