@@ -61,25 +61,37 @@ def _dphi(sa, sb, ta, tb):
 
 
 @numba.njit(cache=True)
+def _workspace(K):
+    return (np.zeros((K, K)), np.empty(K), np.empty(K), np.empty(K), np.empty(K), np.empty(K),
+            np.empty(K), np.empty(K, np.int64), np.empty(K, np.int64), np.empty(K, np.bool_),
+            np.empty(K, np.bool_))
+
+
+@numba.njit(cache=True)
 def _transport(a, b, c, allowed):
     """Exact balanced transport: min Σ c_ij f_ij, rows sum to a, columns to b (Σa == Σb)."""
+    K = max(a.shape[0], b.shape[0])
+    f = _transport_ws(a, b, c, allowed, _workspace(K))
+    return f.copy()
+
+
+@numba.njit(cache=True)
+def _transport_ws(a, b, c, allowed, ws):
     M = a.shape[0]
     N = b.shape[0]
-    f = np.zeros((M, N))
-    sa = a.copy()
-    db = b.copy()
+    fbuf, sa, db, u, v, ds, dt, ps, pt, vs, vt = ws
+    f = fbuf[:M, :N]
+    f[:, :] = 0.0
+    for i in range(M):
+        sa[i] = a[i]
+        u[i] = 0.0
+    for j in range(N):
+        db[j] = b[j]
+        v[j] = 0.0
     tot = 0.0
     for i in range(M):
         tot += a[i]
     eps = 1e-13 * max(tot, 1e-300)
-    u = np.zeros(M)
-    v = np.zeros(N)
-    ds = np.empty(M)
-    dt = np.empty(N)
-    ps = np.empty(M, np.int64)
-    pt = np.empty(N, np.int64)
-    vs = np.empty(M, np.bool_)
-    vt = np.empty(N, np.bool_)
     inf = np.inf
     for _it in range(4 * (M + N) * (M + N) + 16):
         left = 0.0
@@ -171,6 +183,13 @@ def _transport(a, b, c, allowed):
 @numba.njit(cache=True)
 def _pair(S, T, delta, alpha, alpha_abd, alpha_z, z_scale, out):
     """out[:] = (EMDx, C, D, work); returns the flow matrix (m+1, n+1)."""
+    K = max(S.shape[0], T.shape[0]) + 1
+    return _pair_ws(S, T, delta, alpha, alpha_abd, alpha_z, z_scale, out, _workspace(K),
+                    np.empty(K), np.empty(K), np.empty((K, K)), np.empty((K, K), np.bool_)).copy()
+
+
+@numba.njit(cache=True)
+def _pair_ws(S, T, delta, alpha, alpha_abd, alpha_z, z_scale, out, wsp, abuf, bbuf, cbuf, albuf):
     m = S.shape[0]
     n = T.shape[0]
     ws = 0.0
@@ -179,16 +198,18 @@ def _pair(S, T, delta, alpha, alpha_abd, alpha_z, z_scale, out):
         ws += S[i, 5]
     for j in range(n):
         wt += T[j, 5]
-    a = np.empty(m + 1)
-    b = np.empty(n + 1)
+    a = abuf[:m + 1]
+    b = bbuf[:n + 1]
     a[0] = wt
     b[0] = ws
     for i in range(m):
         a[i + 1] = S[i, 5]
     for j in range(n):
         b[j + 1] = T[j, 5]
-    c = np.full((m + 1, n + 1), delta)
-    allowed = np.ones((m + 1, n + 1), np.bool_)
+    c = cbuf[:m + 1, :n + 1]
+    c[:, :] = delta
+    allowed = albuf[:m + 1, :n + 1]
+    allowed[:, :] = True
     for i in range(m):
         for j in range(n):
             d = _dphi(S[i, 0], S[i, 1], T[j, 0], T[j, 1])
@@ -202,8 +223,10 @@ def _pair(S, T, delta, alpha, alpha_abd, alpha_z, z_scale, out):
         out[1] = 0.0
         out[2] = 0.0
         out[3] = 0.0
-        return np.zeros((m + 1, n + 1))
-    f = _transport(a, b, c, allowed)
+        f = wsp[0][:m + 1, :n + 1]
+        f[:, :] = 0.0
+        return f
+    f = _transport_ws(a, b, c, allowed, wsp)
     work = 0.0
     cc = 0.0
     for i in range(m + 1):
@@ -278,9 +301,19 @@ def sig_distance(S, T, p: EmdParams = EmdParams()) -> float:
 def _batch(q, data, offsets, cand, delta, alpha, alpha_abd, alpha_z, z_scale):
     out = np.empty(cand.shape[0])
     tmp = np.zeros(4)
+    K = q.shape[0] + 1
     for k in range(cand.shape[0]):
         e = cand[k]
-        _pair(q, data[offsets[e]:offsets[e + 1]], delta, alpha, alpha_abd, alpha_z, z_scale, tmp)
+        K = max(K, offsets[e + 1] - offsets[e] + 1)
+    ws = _workspace(K)
+    abuf = np.empty(K)
+    bbuf = np.empty(K)
+    cbuf = np.empty((K, K))
+    albuf = np.empty((K, K), np.bool_)
+    for k in range(cand.shape[0]):
+        e = cand[k]
+        _pair_ws(q, data[offsets[e]:offsets[e + 1]], delta, alpha, alpha_abd, alpha_z, z_scale,
+                 tmp, ws, abuf, bbuf, cbuf, albuf)
         out[k] = tmp[2]
     return out
 

@@ -8,6 +8,11 @@ Speed-ups (each switchable):
   not compared with the EMD.
 If the speed-ups leave fewer than ``k`` candidates, the search falls back to
 the whole database, so that a query always gets ``k`` answers.
+
+The defaults (0.3 radii, exact count, 0.03 turns) were chosen on a validation
+split inside the ASL training part (train 2/3 of it, validate on the last 1/3),
+never on the test queries: there they compare about 11% of the entries and
+classify slightly better than the exhaustive search (0.79-0.80 vs 0.76).
 """
 
 from __future__ import annotations
@@ -26,10 +31,10 @@ __all__ = ["IndexParams", "SignatureIndex"]
 class IndexParams:
     speedups: bool = True
     cluster: bool = True
-    cluster_pers: float = 0.5  #: radii
+    cluster_pers: float = 0.3  #: radii
     cluster_tol: int = 0  #: segments
     centroid: bool = True
-    centroid_max: float = 0.1  #: turns
+    centroid_max: float = 0.03  #: turns
 
     def to_dict(self) -> dict:
         return asdict(self)
