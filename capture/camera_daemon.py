@@ -30,7 +30,7 @@ def make_source(spec: dict) -> CameraSource:
 
         motion = build_motion(spec["motion"])
         cfg = SimCameraConfig(**spec.get("sim", {}))
-        return SimCamera(motion, spec["t0_ns"], cfg, end_ns=spec.get("end_ns"))
+        return SimCamera(motion, spec.get("t0_ns") or 0, cfg, end_ns=spec.get("end_ns"))
     if src == "oak":
         from capture.oak import OakCamera, OakConfig
 
@@ -51,6 +51,24 @@ def _write_status(path: Path | None, status: dict) -> None:
     os.replace(tmp, path)
 
 
+def wait_for_go(spec: dict, stopped) -> dict | None:
+    """Block until the supervisor's go file (``{"t0_ns", "end_ns"}``) exists; None if stopped first.
+
+    Daemons open their device first and report ``ready``; the supervisor picks the session
+    start ``t0_ns`` once every daemon is ready, so slow start-up never eats into the recording.
+    """
+    go = spec.get("go_file")
+    if not go:
+        return {"t0_ns": spec.get("t0_ns"), "end_ns": spec.get("end_ns")}
+    path = Path(go)
+    while not stopped():
+        try:
+            return json.loads(path.read_text())
+        except (OSError, ValueError):
+            time.sleep(0.01)
+    return None
+
+
 def run(spec: dict) -> int:
     """Record until the source ends, ``end_ns`` passes, or a stop signal arrives."""
     stop = {"flag": False}
@@ -62,7 +80,6 @@ def run(spec: dict) -> int:
     signal.signal(signal.SIGINT, _on_signal)
     out = Path(spec["session"]) / spec["file"]
     status_path = Path(spec["status_file"]) if spec.get("status_file") else None
-    end_ns = spec.get("end_ns")
     fmt = spec.get("color_format", "jpeg")
     quality = int(spec.get("jpeg_quality", 90))
     source = make_source(spec)
@@ -73,9 +90,23 @@ def run(spec: dict) -> int:
         return 4
     meta = {"rig": {"config_json": json.dumps(spec.get("config", {}))},
             "camera": {k: str(v) for k, v in source.info().items()},
-            "session": {"t0_ns": str(spec.get("t0_ns", "")), "source": spec["source"]}}
+            "session": {"source": spec["source"]}}
     status = {"device": "camera", "frames": 0, "drops": 0, "fps": 0.0, "bytes": 0, "queue": 0,
-              "state": "recording", "pid": os.getpid(), "file": spec["file"]}
+              "state": "ready", "pid": os.getpid(), "file": spec["file"]}
+    _write_status(status_path, status)
+    go = wait_for_go(spec, lambda: stop["flag"])
+    if go is None:
+        source.close()
+        return 0
+    t0_ns, end_ns = go["t0_ns"], go.get("end_ns")
+    if hasattr(source, "t0_ns"):
+        source.t0_ns = t0_ns
+    if hasattr(source, "end_ns"):
+        if end_ns is not None:
+            source.end_ns = end_ns
+        elif hasattr(source, "motion"):
+            source.end_ns = t0_ns + source.motion.duration_ns
+    status["state"] = "recording"
     code = 0
     writer = McapDeviceWriter(out, "camera", meta)
     try:
@@ -104,6 +135,8 @@ def run(spec: dict) -> int:
                 continue
             if end_ns is not None and fr.host_ns >= end_ns:
                 break
+            if fr.host_ns < t0_ns:  # a live camera's frames from before the session start
+                continue
             _write_frame(writer, fr, fmt, quality)
             status["frames"] += 1
             win_frames += 1

@@ -3,11 +3,11 @@
 The glove package owns the driver, the pty emulator and the daemon; this module only
 builds the daemon's spec and command line, and for ``--glove sim`` passes the shared
 motion timeline (same Motion spec, same ``t0_ns``) and the injected clock offset/drift.
-The emulator calls its pose source with the time since *its own* start, so the glove
-daemon's source must evaluate ``build_motion(spec["motion"])`` at
-``emulator.t0_ns + t - spec["t0_ns"]`` for camera and glove to show the same hand at the
-same host instant; it should store what it injected in a ``glove_clock_truth`` metadata
-record (read by ``SessionReader.ground_truth``).
+The glove process itself is :mod:`capture.glove_daemon` (glove/ may not import capture/,
+so the MCAP sink lives here).  The emulator calls its pose source with the time since
+*its own* start, so the source evaluates ``build_motion(spec["motion"])`` at
+``emulator.t0_ns + t - t0_ns`` (``t0_ns`` from the supervisor's go file), and camera and
+glove show the same hand at the same host instant.
 """
 
 from __future__ import annotations
@@ -22,14 +22,16 @@ from dbtools.errors import UserError
 def glove_daemon_spec(kind: str, port: str | None, cfg: dict, t0_ns: int, end_ns: int | None,
                       motion_spec: dict | None) -> DaemonSpec:
     """The DaemonSpec for glove ``kind`` (cyberglove, 5dt, sim)."""
-    if importlib.util.find_spec("glove.daemon") is None:
+    if importlib.util.find_spec("glove.daemon") is None or importlib.util.find_spec("glove.cyberglove") is None:
         raise UserError(f"--glove {kind}: the glove daemon (glove/daemon.py) is not available in this "
                         "installation; record with --glove none")
+    if kind == "5dt" and importlib.util.find_spec("glove.fivedt") is None:
+        raise UserError("--glove 5dt: no 5DT driver in glove/ yet; use cyberglove, sim or none")
     sim = cfg["sim"]
     spec = {"kind": kind, "port": port, "rate_hz": float(cfg["glove"]["rate_hz"]), "t0_ns": t0_ns,
             "end_ns": end_ns, "config": cfg}
     if kind == "sim":
-        spec.update(motion=motion_spec, clock_offset_ns=int(sim["glove_offset_ns"]),
-                    clock_drift_ppm=float(sim["glove_drift_ppm"]), seed=int(sim["seed"]))
-    return DaemonSpec("glove", spec, lambda sp: [sys.executable, "-m", "glove.daemon", str(sp)],
+            spec.update(motion=motion_spec, clock_drift_ppm=float(sim["glove_drift_ppm"]),
+                    seed=int(sim["seed"]))
+    return DaemonSpec("glove", spec, lambda sp: [sys.executable, "-m", "capture.glove_daemon", str(sp)],
                       restart=kind != "sim")

@@ -17,8 +17,8 @@ Config (``rig.toml``), every key optional; command-line flags override it::
     seed = 0
     drop_prob = 0.0
     jitter_ns = 0
-    glove_offset_ns = 250000000     # injected glove clock offset (ground truth for sync)
-    glove_drift_ppm = 40.0
+    glove_drift_ppm = 40.0          # injected glove clock drift (the emulator picks the offset;
+                                    # both are stored as ground truth for sync)
     [session]
     duration_s = 60
     protocol = "capture/protocols/xu_eight_postures.toml"
@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import copy
 import sys
-import time
 from pathlib import Path
 
 import tomllib
@@ -42,8 +41,8 @@ DEFAULTS = {
                "jpeg_quality": 90},
     "glove": {"kind": "none", "rate_hz": 100.0},
     "sim": {"realtime": True, "seed": 0, "drop_prob": 0.0, "jitter_ns": 0,
-            "glove_offset_ns": 250_000_000, "glove_drift_ppm": 40.0},
-    "session": {"duration_s": None, "protocol": None, "lead_in_s": 1.5},
+            "glove_drift_ppm": 40.0},
+    "session": {"duration_s": None, "protocol": None},
 }
 
 
@@ -105,8 +104,8 @@ def parse_glove(s: str) -> tuple[str, str | None]:
     return kind, port or None
 
 
-def plan(cfg: dict, out: Path) -> tuple[list[DaemonSpec], int, int | None, list, dict | None]:
-    """Daemon specs, t0_ns, end_ns, prompts and ground truth for a resolved config."""
+def plan(cfg: dict, out: Path) -> tuple[list[DaemonSpec], float | None, list, dict | None]:
+    """Daemon specs, duration (s, None = until stopped), prompts and ground truth for a config."""
     cam, glove, sim, ses = cfg["camera"], cfg["glove"], cfg["sim"], cfg["session"]
     source = parse_camera(str(cam["source"]))
     gkind, gport = parse_glove(str(glove["kind"]))
@@ -131,14 +130,15 @@ def plan(cfg: dict, out: Path) -> tuple[list[DaemonSpec], int, int | None, list,
         duration = proto.duration_s() if proto is not None else (30.0 if simulated else None)
     if duration is not None and float(duration) <= 0:
         raise UserError(f"--duration must be > 0, got {duration}")
-    t0_ns = time.monotonic_ns() + int(float(ses["lead_in_s"]) * 1e9)
-    end_ns = t0_ns + int(float(duration) * 1e9) if duration is not None else None
+    t0_ns = end_ns = None  # chosen by the supervisor once every daemon is ready
     if proto is not None:
         _keys, prompts = proto.keyframes(int(sim["seed"]))
     elif simulated:
         prompts = prompts_from_motion(build_motion(motion_spec))
     else:
         prompts = default_prompts(float(duration) if duration else 1e9, closing_init=duration is not None)
+    if duration is not None:
+        prompts = [p for p in prompts if p.t_s < float(duration)]
     daemons = []
     if source:
         spec = {"source": source, "t0_ns": t0_ns, "end_ns": end_ns, "config": cfg,
@@ -151,26 +151,25 @@ def plan(cfg: dict, out: Path) -> tuple[list[DaemonSpec], int, int | None, list,
         elif source == "oak":
             spec["oak"] = {"fps": float(cam["fps"]), "width": int(cam["width"]), "height": int(cam["height"])}
         daemons.append(DaemonSpec("camera", spec, lambda sp: [sys.executable, "-m", "capture.camera_daemon", str(sp)],
-                                  restart=source == "oak"))
+                                  restart=source == "oak",
+                                  self_terminating=source == "sim" and not sim["realtime"]))
     truth = None
     if gkind != "none":
         from capture.glove_link import glove_daemon_spec
 
         daemons.append(glove_daemon_spec(gkind, gport, cfg, t0_ns, end_ns, motion_spec))
     if simulated:
-        truth = {"motion": motion_spec, "t0_ns": t0_ns,
-                 "glove_clock": ({"offset_ns": int(sim["glove_offset_ns"]),
-                                  "drift_ppm": float(sim["glove_drift_ppm"]),
-                                  "definition": "requested of the emulator: device_ns = offset_ns + (host_ns - boot_ns) "
-                                                "* (1 + drift_ppm*1e-6); the glove file's metadata "
-                                                "holds what it applied"}
+        truth = {"motion": motion_spec, "t0_ns": None,
+                 "glove_clock": ({"drift_ppm": float(sim["glove_drift_ppm"]),
+                                  "note": "the emulator's offset/boot instant are in glove.mcap "
+                                          "metadata glove_clock_truth (SessionReader.ground_truth)"}
                                  if gkind == "sim" else {})}
-    return daemons, t0_ns, end_ns, prompts, truth
+    return daemons, None if duration is None else float(duration), prompts, truth
 
 
 def record(out: Path, cfg: dict) -> int:
     """Record one session into the new folder ``out``; returns the supervisor's exit code."""
-    daemons, t0, end, prompts, truth = plan(cfg, out)
+    daemons, duration, prompts, truth = plan(cfg, out)
     check_out_dir(out)
-    sup = Supervisor(out, cfg, daemons, t0, end, prompts, truth)
+    sup = Supervisor(out, cfg, daemons, duration, prompts, truth)
     return sup.run()

@@ -50,6 +50,7 @@ class DaemonSpec:
     spec: dict
     argv: Callable[[Path], list[str]]
     restart: bool = True
+    self_terminating: bool = False  # ends by itself after end_ns (fast simulation): wait for it
     files: list[str] = field(default_factory=list)
     proc: subprocess.Popen | None = None
     state: str = "pending"
@@ -61,14 +62,16 @@ class DaemonSpec:
 class Supervisor:
     """Run ``daemons`` into ``session`` until ``end_ns`` (host monotonic) or a stop request."""
 
-    def __init__(self, session: Path, config: dict, daemons: list[DaemonSpec], t0_ns: int,
-                 end_ns: int | None, prompts: list[Prompt], ground_truth: dict | None = None,
+    def __init__(self, session: Path, config: dict, daemons: list[DaemonSpec], duration_s: float | None,
+                 prompts: list[Prompt], ground_truth: dict | None = None,
                  out: TextIO | None = None, disk_warn_bytes: int = DISK_WARN_BYTES,
                  disk_stop_bytes: int = DISK_STOP_BYTES, max_restarts: int = 20) -> None:
         self.session = Path(session)
         self.config = config
         self.daemons = daemons
-        self.t0_ns, self.end_ns = t0_ns, end_ns
+        self.duration_s = duration_s
+        self.t0_ns: int | None = None  # chosen once every daemon has opened its device
+        self.end_ns: int | None = None
         self.prompts = sorted(prompts, key=lambda p: p.t_s)
         self.ground_truth = ground_truth
         self.out = out or sys.stderr
@@ -96,7 +99,7 @@ class Supervisor:
         fname = f"{d.name}.mcap" if n == 0 else f"{d.name}-{n}.mcap"
         d.files.append(fname)
         spec = dict(d.spec, session=str(self.session), file=fname,
-                    status_file=str(self.status_dir / f"{d.name}.json"))
+                    status_file=str(self.status_dir / f"{d.name}.json"), go_file=str(self.status_dir / "go.json"))
         spec_path = self.status_dir / f"{d.name}.spec.json"
         spec_path.write_text(json.dumps(spec))
         log = open(self.log_dir / f"{d.name}.log", "ab")
@@ -157,24 +160,50 @@ class Supervisor:
         if self.ground_truth:
             self.manifest["ground_truth"] = self.ground_truth
         (self.session / "config.json").write_text(json.dumps(self.config, indent=1, sort_keys=True))
-        meta = {"rig": {"config_json": json.dumps(self.config)}, "session": {"t0_ns": str(self.t0_ns)}}
-        if self.ground_truth:
-            meta["ground_truth"] = {"json": json.dumps(self.ground_truth)}
+        meta = {"rig": {"config_json": json.dumps(self.config)}}
         self.writer = McapDeviceWriter(self.session / SUPERVISOR_FILE, "supervisor", meta)
         self._write_manifest("starting")
         old = {s: signal.signal(s, lambda *_: self.request_stop("signal")) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
             for d in self.daemons:
                 self._start(d)
-            self._event("start", "recording started", t0_ns=self.t0_ns, end_ns=self.end_ns)
-            self._write_manifest("recording")
-            self._loop()
+            if self._wait_ready():
+                self._go()
+                self._loop()
         finally:
             self._shutdown()
             for s, h in old.items():
                 signal.signal(s, h)
         bad = [d for d in self.daemons if d.state == "failed"]
         return 1 if bad else 0
+
+    def _wait_ready(self, timeout_s: float = 90.0) -> bool:
+        """Wait until every daemon has opened its device (or died); False if stopped meanwhile."""
+        deadline = time.monotonic() + timeout_s
+        while self._stop_reason is None and time.monotonic() < deadline:
+            waiting = [d for d in self.daemons if d.proc is not None and d.proc.poll() is None
+                       and self._status(d.name).get("state") != "ready"]
+            if not waiting:
+                return True
+            time.sleep(0.02)
+        if self._stop_reason is None:
+            self._say("!!! a daemon did not get ready in time; starting without it")
+        return self._stop_reason is None
+
+    def _go(self) -> None:
+        self.t0_ns = time.monotonic_ns() + 300_000_000
+        self.end_ns = None if self.duration_s is None else self.t0_ns + int(self.duration_s * 1e9)
+        go = self.status_dir / "go.json"
+        tmp = go.with_suffix(".tmp")
+        tmp.write_text(json.dumps({"t0_ns": self.t0_ns, "end_ns": self.end_ns}))
+        os.replace(tmp, go)
+        self.manifest.update(t0_ns=self.t0_ns, end_ns=self.end_ns)
+        if self.ground_truth:
+            self.ground_truth["t0_ns"] = self.t0_ns
+            self.manifest["ground_truth"] = self.ground_truth
+            self.writer.add_metadata("ground_truth", {"json": json.dumps(self.ground_truth)})
+        self._event("start", "recording started", t0_ns=self.t0_ns, end_ns=self.end_ns)
+        self._write_manifest("recording")
 
     def _loop(self) -> None:
         next_prompt, last_manifest, last_line = 0, time.monotonic(), 0.0
@@ -191,7 +220,9 @@ class Supervisor:
             if self.end_ns is not None and now_ns >= self.end_ns:
                 if all(d.proc is None or d.proc.poll() is not None for d in self.daemons):
                     self.request_stop("duration reached")
-                elif now_ns >= self.end_ns + 15e9:
+                elif now_ns >= self.end_ns + 15e9 and not any(
+                        d.self_terminating and d.proc is not None and d.proc.poll() is None
+                        for d in self.daemons):
                     self.request_stop("duration reached (daemons did not stop by themselves)")
             elif all(d.state in ("finished", "failed") for d in self.daemons):
                 self.request_stop("every daemon ended")

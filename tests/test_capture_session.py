@@ -183,3 +183,32 @@ def test_kill9_then_recover(tmp_path, whole_group):
     assert newest_age_s < 0.5, newest_age_s
     assert r.manifest["state"] == "recovered"
     assert not [p for p in doctor(out) if "recover" in p]
+
+
+def test_sim_glove_and_camera_share_one_timeline(tmp_path):
+    pytest.importorskip("glove.emulator")
+    out = tmp_path / "both"
+    assert main(["record", str(out), "--camera", "sim", "--glove", "sim", "--duration", "3", "--fast"]) == 0
+    r = SessionReader(out)
+    gl = list(r.glove_samples())
+    frames = r.frame_times()
+    assert len(frames) == 90 and abs(len(gl) - 300) <= 3
+    t0, end = r.manifest["t0_ns"], r.manifest["end_ns"]
+    host = np.array([s.host_ns for s in gl])
+    assert np.all(np.diff(host) > 0) and host[0] >= t0 and host[-1] < end
+    from capture.protocol import build_motion
+
+    gt = r.ground_truth()
+    motion = build_motion(gt.motion)
+    # the glove angles follow the same motion as the camera's truth (8-bit quantisation + latency)
+    err = [np.abs(s.angles - motion.at(s.host_ns - t0)[0][6:]).max() for s in gl[::25]]
+    assert np.median(err) < 0.08, err
+    far = [np.abs(s.angles - motion.at(s.host_ns - t0 + 1_500_000_000)[0][6:]).max() for s in gl[::25]]
+    assert np.median(far) > np.median(err)
+    # the emulator's injected clock is the ground truth: device time maps back to host time
+    c = gt.glove_clock
+    off, boot, drift = int(c["emulator_offset_ns"]), int(c["emulator_boot_ns"]), float(c["emulator_drift_ppm"])
+    dev = np.array([s.device_ns for s in gl], float)
+    pred = off + (host - boot) * (1 + drift * 1e-6)
+    assert np.abs(dev - pred).max() < 30e6  # within the link's transport delay + tick resolution
+    assert doctor(out) == []
