@@ -56,6 +56,7 @@ class GloveEmulator:
     faults : fault injection settings.
     path : where to create the device symlink (default: a fresh temp dir).
     version : reported by '?V'.
+    usb16 : the glove has the CyberGlove III USB 16-bit mode (False: a CyberGlove II, 8-bit only).
     """
 
     def __init__(
@@ -66,6 +67,7 @@ class GloveEmulator:
         faults: Faults | None = None,
         path: str | os.PathLike | None = None,
         version: bytes = b"3.0",
+        usb16: bool = True,
     ) -> None:
         if n_sensors not in (18, 22):
             raise ValueError(f"n_sensors must be 18 or 22, got {n_sensors}")
@@ -79,6 +81,7 @@ class GloveEmulator:
             path = Path(self._tmp) / "ttyCyberGlove"
         self.path = Path(path)
         self.version = version
+        self.usb16_supported = usb16
         self.truth = Truth(drift_ppm=self.faults.drift_ppm)
         self.lock = threading.Lock()
         self._rng = np.random.default_rng(self.faults.seed)
@@ -410,7 +413,7 @@ class GloveEmulator:
                         self.streaming = "16bit"
                 elif b[1:3] == b"eu":
                     consumed = 3
-                    self.usb16 = True
+                    self.usb16 = self.usb16_supported
                 elif b[1] == ord("e") and len(b) < 3:
                     return
                 elif b[1] == ord("E"):

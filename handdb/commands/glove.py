@@ -1,0 +1,284 @@
+"""``handdb glove emulate | record | calibrate``: wiring of glove/ (drivers, emulator, daemon) and
+capture.mcap_writer (the MCAP sink), which glove/ itself must not import."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from dbtools.errors import UserError
+
+TOPIC_JOINTS = "/glove/joints"
+TOPIC_RAW = "/glove/raw"
+TOPIC_EVENTS = "/events"
+
+
+def _add_fault_flags(p) -> None:
+    g = p.add_argument_group("faults (all off by default)")
+    g.add_argument("--latency-ms", type=float, default=0.0, help="fixed extra latency")
+    g.add_argument("--drift-ppm", type=float, default=0.0, help="device clock drift")
+    g.add_argument("--jitter-ms", type=float, default=0.0, help="random delay per USB transfer, 0..J ms")
+    g.add_argument("--ftdi-timer-ms", type=float, default=0.0, help="FTDI-like latency timer (16 on real adapters)")
+    g.add_argument("--drop-rate", type=float, default=0.0, help="fraction of samples never sent")
+    g.add_argument("--garbage-rate", type=float, default=0.0, help="probability of garbage bytes before a sample")
+    g.add_argument("--truncate-rate", type=float, default=0.0, help="fraction of records cut short")
+    g.add_argument("--error-rate", type=float, default=0.0, help="fraction of samples replaced by error replies")
+    g.add_argument("--unplug-every-s", type=float, default=0.0, help="mean time between unplugs (0 = never)")
+    g.add_argument("--unplug-s", type=float, default=0.5, help="how long an unplug lasts")
+    g.add_argument("--realistic-faults", action="store_true", help="every fault on at a realistic rate")
+    g.add_argument("--seed", type=int, default=0)
+
+
+def _faults(args):
+    from glove.faults import Faults
+
+    if args.realistic_faults:
+        return Faults.realistic(args.seed)
+    try:
+        return Faults(args.latency_ms, args.drift_ppm, args.jitter_ms, args.ftdi_timer_ms, args.drop_rate,
+                      args.garbage_rate, args.truncate_rate, args.error_rate, args.unplug_every_s, args.unplug_s,
+                      seed=args.seed)
+    except ValueError as e:
+        raise UserError(f"fault flags: {e}") from None
+
+
+def _motion_source(duration_s: float, seed: int):
+    from capture.sim_motion import session_motion
+
+    motion = session_motion(duration_s=max(duration_s, 5.0), seed=seed)
+
+    def source(t_ns: int):
+        return motion.at(int(t_ns))[0][6:]
+
+    return source
+
+
+def register(sub) -> None:
+    p = sub.add_parser("glove", help="glove emulator, recording and calibration")
+    gsub = p.add_subparsers(dest="glove_verb", metavar="GLOVE_VERB")
+
+    e = gsub.add_parser("emulate", help="run the CyberGlove emulator on a pty and print its path")
+    e.add_argument("--sensors", type=int, choices=(18, 22), default=22)
+    e.add_argument("--protocol", choices=("8bit", "16bit"), default="16bit",
+                   help="16bit: a CyberGlove III (both link protocols); 8bit: a CyberGlove II")
+    e.add_argument("--source", choices=("flat", "sim"), default="sim", help="pose source")
+    e.add_argument("--calibration", help="the emulated glove's true calibration file")
+    e.add_argument("--duration", type=float, default=None, help="seconds (default: until Ctrl-C)")
+    e.add_argument("--truth", help="write the emulator's ground truth (JSON) here at the end")
+    _add_fault_flags(e)
+    e.set_defaults(func=run_emulate)
+
+    r = gsub.add_parser("record", help="record one glove into an MCAP file")
+    r.add_argument("out", help="the MCAP file to create")
+    r.add_argument("--glove", default="sim", help="cyberglove[:PORT] | 5dt | sim")
+    r.add_argument("--duration", type=float, default=None, help="seconds (default: until Ctrl-C)")
+    r.add_argument("--protocol", choices=("8bit", "16bit"), default="8bit")
+    r.add_argument("--rate", type=float, default=100.0, help="sample rate, Hz")
+    r.add_argument("--sensors", type=int, choices=(18, 22), default=22, help="(sim only)")
+    r.add_argument("--calibration", help="calibration file (.json/.toml/.cal); default: an uncalibrated default")
+    _add_fault_flags(r)
+    r.set_defaults(func=run_record)
+
+    c = gsub.add_parser("calibrate", help="check, convert or fit calibration files")
+    csub = c.add_subparsers(dest="cal_verb", metavar="CAL_VERB")
+    s = csub.add_parser("show", help="read a calibration file and print it")
+    s.add_argument("file")
+    s.set_defaults(func=run_cal_show)
+    v = csub.add_parser("convert", help="convert between .json, .toml and the asr two-point .cal")
+    v.add_argument("src")
+    v.add_argument("dst")
+    v.set_defaults(func=run_cal_convert)
+    f = csub.add_parser("fit", help="least-squares fit from calibration poses (.npz with u, angles21[, extras])")
+    f.add_argument("poses", help=".npz: u (N,n) normalised readings, angles21 (N,21) rad, optional extras (N,3)")
+    f.add_argument("out", help="calibration file to write (.json/.toml)")
+    f.set_defaults(func=run_cal_fit)
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
+    c.set_defaults(func=lambda a: (c.print_help(), 2)[1])
+
+
+class _Stopper:
+    """SIGINT/SIGTERM -> callback (restored on exit)."""
+
+    def __init__(self, callback) -> None:
+        self.callback = callback
+
+    def __enter__(self):
+        self._old = {s: signal.signal(s, lambda *_: self.callback()) for s in (signal.SIGINT, signal.SIGTERM)}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+
+def run_emulate(args) -> int:
+    from glove.calibration import Calibration, load_calibration
+    from glove.emulator import GloveEmulator
+
+    cal = load_calibration(args.calibration) if args.calibration else Calibration.default(22)
+    src = _motion_source(args.duration or 600.0, args.seed) if args.source == "sim" else None
+    emu = GloveEmulator(src, n_sensors=args.sensors, calibration=cal, faults=_faults(args),
+                        usb16=args.protocol == "16bit")
+    done = {"stop": False}
+    with emu, _Stopper(lambda: done.update(stop=True)):
+        print(emu.path, flush=True)
+        print(f"emulating a {args.sensors}-sensor CyberGlove {'III' if args.protocol == '16bit' else 'II'} "
+              f"on {emu.path} -> {Path(emu.path).resolve()}; Ctrl-C to stop", file=sys.stderr, flush=True)
+        end = None if args.duration is None else time.monotonic() + args.duration
+        while not done["stop"] and (end is None or time.monotonic() < end):
+            time.sleep(0.05)
+    if args.truth:
+        emu.truth.save(args.truth)
+    print(json.dumps(emu.truth.counts()), file=sys.stderr)
+    return 0
+
+
+def _open_glove(args):
+    from glove.calibration import Calibration, load_calibration
+
+    kind, _, port = args.glove.partition(":")
+    cal = load_calibration(args.calibration) if args.calibration else None
+    if kind == "sim":
+        from glove.simglove import SimGlove
+
+        true_cal = Calibration.default(22)
+        g = SimGlove(_motion_source(args.duration or 600.0, args.seed), n_sensors=args.sensors,
+                     protocol=args.protocol, rate_hz=args.rate, calibration=true_cal, faults=_faults(args))
+        return g, cal or g.calibration, {"kind": "sim", "protocol": args.protocol}
+    if kind == "cyberglove":
+        from glove.cyberglove import CyberGlove
+
+        g = CyberGlove(port or None, protocol=args.protocol, rate_hz=args.rate)
+        return g, cal, {"kind": "cyberglove", "port": port or "auto", "protocol": args.protocol}
+    if kind == "5dt":
+        from glove.fivedt import FiveDTGlove
+
+        return FiveDTGlove(), None, {"kind": "5dt"}
+    raise UserError(f"--glove {args.glove!r}: expected cyberglove[:PORT], 5dt or sim")
+
+
+class McapGloveSink:
+    """Writes glove samples / events through ``capture.mcap_writer.McapDeviceWriter``.
+
+    ``/glove/joints`` foxglove.JointStates (21 model angles + palm arch, wrist pitch, wrist yaw),
+    ``/glove/raw`` JSON (seq, host_ns, device_ns, raw, raw_max, status, connection), ``/events`` JSON;
+    log_time = host receive time, publish_time = the device time mapped to the host clock.
+    """
+
+    def __init__(self, writer, glove, calibration) -> None:
+        from dbtools.glovemap import EXTRA_NAMES
+        from dbtools.handmodel import ANGLE_DOF
+
+        self.w, self.glove, self.cal = writer, glove, calibration
+        self.names = list(ANGLE_DOF) + list(EXTRA_NAMES)
+
+    def _angles(self, s) -> np.ndarray:
+        if self.cal is not None:
+            if self.cal.n_sensors != len(s.raw):
+                self.cal = self.cal.with_sensors(len(s.raw))
+            a, e = self.cal.raw_to_model(s.raw, s.raw_max)
+            return np.concatenate([a, e])
+        fivedt = getattr(self.glove, "cal", None)
+        if fivedt is not None and hasattr(fivedt, "to_model"):
+            return np.concatenate([fivedt.to_model(s.raw / 4096.0), np.full(3, np.nan)])
+        from glove.calibration import Calibration
+
+        self.cal = Calibration.default(len(s.raw))
+        return self._angles(s)
+
+    def __call__(self, item) -> None:
+        from capture import messages as M
+        from glove.samples import GloveSample
+
+        if isinstance(item, GloveSample):
+            ang = self._angles(item)
+            self.w.write_proto(TOPIC_JOINTS, M.joint_states(self.names, ang, item.time_ns), item.host_ns, item.time_ns)
+            self.w.write_json(TOPIC_RAW, {"seq": item.seq, "host_ns": item.host_ns, "device_ns": item.device_ns,
+                                          "time_ns": item.time_ns, "raw": item.raw.tolist(), "raw_max": item.raw_max,
+                                          "status": item.status, "connection": item.connection},
+                              item.host_ns, item.time_ns)
+        else:
+            self.w.write_json(TOPIC_EVENTS, M.event(item.kind, item.message, lost=item.lost, source="glove",
+                                                    **{k: v for k, v in item.detail.items() if k not in ("kind", "message")}),
+                              item.host_ns, item.host_ns)
+
+
+def run_record(args) -> int:
+    from capture.mcap_writer import McapDeviceWriter
+    from glove.daemon import GloveDaemon
+
+    out = Path(args.out)
+    if out.exists():
+        raise UserError(f"{out}: already exists (the recorder never overwrites)")
+    glove, cal, meta = _open_glove(args)
+    events = glove.open()  # DeviceError here leaves no file behind
+    meta = {k: str(v) for k, v in meta.items()}
+    meta.update(rate_hz=str(args.rate), n_sensors=str(getattr(glove, "n_sensors", None) or
+                                                     getattr(getattr(glove, "driver", None), "n_sensors", "")))
+    try:
+        writer = McapDeviceWriter(out, "glove", {"glove": meta})
+    except BaseException:
+        glove.close()
+        raise
+    with writer:
+        sink = McapGloveSink(writer, glove, cal)
+        for ev in events:
+            sink(ev)
+        daemon = GloveDaemon(glove, sink)
+        with _Stopper(daemon.stop):
+            stats = daemon.run(args.duration, opened=True)
+        if sink.cal is not None:
+            writer.attach("calibration.json", sink.cal.to_json().encode(), "application/json")
+        emu = getattr(glove, "emulator", None)
+        if emu is not None:
+            t = emu.truth
+            writer.add_metadata("glove_clock_truth", {"drift_ppm": str(t.drift_ppm),
+                                                      "device_offsets_ns": json.dumps(t.clock_offsets_ns),
+                                                      "emulator_t0_ns": str(emu.t0_ns), **{k: str(v) for k, v in t.counts().items()}})
+            writer.attach("emulator_truth.json", json.dumps(t.to_dict()).encode(), "application/json")
+    print(f"{out}: {stats.samples} samples, events {stats.events}, lost (reported) {stats.lost_reported}")
+    return 0
+
+
+def run_cal_show(args) -> int:
+    from glove.calibration import load_calibration
+
+    cal = load_calibration(args.file)
+    print(cal.to_json())
+    return 0
+
+
+def run_cal_convert(args) -> int:
+    from glove.calibration import load_calibration
+
+    cal = load_calibration(args.src)
+    try:
+        cal.save(args.dst)
+    except ValueError as e:
+        raise UserError(f"{args.dst}: {e}") from None
+    print(f"{args.src} -> {args.dst}")
+    return 0
+
+
+def run_cal_fit(args) -> int:
+    from dbtools.errors import DataError
+    from glove.calfit import fit_calibration
+
+    try:
+        z = np.load(args.poses)
+        u, a = z["u"], z["angles21"]
+        e = z["extras"] if "extras" in z.files else None
+    except (OSError, ValueError, KeyError) as err:
+        raise DataError(f"{args.poses}: not a calibration-pose .npz with u and angles21 ({err})") from None
+    cal, rep = fit_calibration(u, a, e)
+    cal.info["residual_rad"] = json.dumps(rep.joint_rms)
+    cal.save(args.out)
+    for name, v in rep.worst(5):
+        print(f"  {name:18s} rms {np.rad2deg(v):6.2f} deg")
+    print(f"{args.out}: fitted from {rep.n_samples} samples")
+    return 0
