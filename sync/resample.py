@@ -47,7 +47,7 @@ def wrist_rotation(flex: np.ndarray, abd: np.ndarray) -> Rotation:
 
 def wrist_angles(rot: Rotation) -> tuple[np.ndarray, np.ndarray]:
     """Inverse of ``wrist_rotation``: (flex, abd) radians."""
-    e = rot.as_euler("ZX")
+    e = rot.as_euler("ZXY")
     return e[..., 1], -e[..., 0]
 
 

@@ -1,0 +1,144 @@
+"""``handdb sync SESSION``: read a session folder, sync it, write aligned.parquet, sync.json, sync.png.
+
+A thin layer over ``sync.pipeline``: the camera's frame times come from the
+frame_info records, the raw camera openness is computed in one streaming pass
+over the depth frames, only for frames inside the search windows; glove samples
+come from ``/glove/joints`` (publish time = the driver's mapped sampling
+instant, log time = host receive time, which gives the clock-mapping drift);
+frame labels from the supervisor's prompt events.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from dbtools.errors import DataError
+from dbtools.handmodel import ANGLE_DOF
+
+from .align import aligned_table
+from .openness import camera_features
+from .pipeline import SyncResult, sync_streams
+from .report import plot_sync, sync_summary, write_sync_json
+from .streams import CameraStream, GloveStream, SyncParams
+
+__all__ = ["load_session_streams", "sync_session", "write_outputs"]
+
+_WRIST_FLEX = ("wrist_flex", "wrist_pitch")
+_WRIST_ABD = ("wrist_abd", "wrist_yaw")
+
+
+def _prompt_labels(events: list[dict], t: np.ndarray) -> np.ndarray:
+    labels = np.full(len(t), "", dtype=object)
+    for e in events:
+        if e.get("kind") != "prompt" or "t_start_ns" not in e:
+            continue
+        sel = (t >= int(e["t_start_ns"])) & (t < int(e.get("t_end_ns", e["t_start_ns"])))
+        labels[sel] = str(e.get("label", ""))
+    return labels
+
+
+def _glove(reader) -> GloveStream:
+    from capture import messages as M
+    from capture.session import TOPIC_GLOVE_JOINTS, iter_messages
+
+    stamps, recv, rows, names = [], [], [], None
+    for path in reader.device_files("glove"):
+        for _topic, msg, dec in iter_messages(path, topics={TOPIC_GLOVE_JOINTS}):
+            n, a = M.decode_joint_states(dec)
+            if names is None:
+                names = n
+            elif n != names:
+                raise DataError(f"{path}: glove joint names change within the session")
+            stamps.append(msg.publish_time)
+            recv.append(msg.log_time)
+            rows.append(a)
+    if not rows:
+        raise DataError(f"{reader.path}: no glove samples (/glove/joints) in the session")
+    idx = {n: i for i, n in enumerate(names)}
+    missing = [n for n in ANGLE_DOF if n not in idx]
+    if missing:
+        raise DataError(f"{reader.path}: glove joints lack {', '.join(missing[:3])} (not model angles)")
+    a = np.asarray(rows)
+    t = np.asarray(stamps, np.int64)
+    order = np.argsort(t, kind="stable")
+    keep = order[np.r_[True, np.diff(t[order]) > 0]]  # drop duplicate stamps
+
+    def col(options):
+        for o in options:
+            if o in idx:
+                return a[keep, idx[o]]
+        return np.zeros(len(keep))
+
+    wrist = np.stack([col(_WRIST_FLEX), col(_WRIST_ABD)], 1)
+    palm = a[keep, idx["palm_arch"]] if "palm_arch" in idx else None
+    return GloveStream(t[keep], a[keep][:, [idx[n] for n in ANGLE_DOF]], wrist, palm,
+                       np.asarray(recv, np.int64)[keep])
+
+
+def load_session_streams(session: str | os.PathLike, params: SyncParams = SyncParams()
+                         ) -> tuple[CameraStream, GloveStream, object]:
+    """(camera, glove, reader) of a session, camera openness computed within the search windows."""
+    from capture.session import SessionReader
+
+    reader = SessionReader(session)
+    info = reader.frame_times()
+    if not info:
+        raise DataError(f"{reader.path}: no camera frames in the session")
+    t = np.array([int(d["host_ns"]) for d in info], np.int64)
+    seq = np.array([int(d["seq"]) for d in info], np.int64)
+    order = np.argsort(t, kind="stable")
+    t, seq = t[order], seq[order]
+    keep = np.r_[True, np.diff(t) > 0]
+    t, seq = t[keep], seq[keep]
+    t0, t1 = t[0], t[-1]
+    mo = (params.max_offset_s + 1.0) * 1e9
+    spans = [(t0 + params.window_s[0] * 1e9 - mo, t0 + params.window_s[1] * 1e9 + mo)]
+    if params.end_window_s > 0:
+        spans.append((t1 - params.end_window_s * 1e9 - mo, t1 + mo))
+    pos = {int(ts): i for i, ts in enumerate(t)}
+    raw = np.full(len(t), np.nan)
+    for fr in reader.frames(color=False, depth=True):
+        i = pos.get(int(fr.host_ns))
+        if i is None or fr.depth is None or not any(a <= fr.host_ns <= b for a, b in spans):
+            continue
+        raw[i] = camera_features(fr.depth)[0]
+    labels = _prompt_labels(reader.events(), t)
+    cam = CameraStream(t, seq, openness=raw, labels=labels)
+    return cam, _glove(reader), reader
+
+
+def write_outputs(folder: str | os.PathLike, cam: CameraStream, glove: GloveStream, result: SyncResult,
+                  params: SyncParams, extra: dict | None = None) -> dict:
+    """aligned.parquet, sync.json and sync.png into ``folder``; returns the sync.json content."""
+    folder = Path(folder)
+    table = aligned_table(cam, glove, result)
+    tmp = folder / ".aligned.parquet.tmp"
+    table.to_parquet(tmp, index=False)
+    os.replace(tmp, folder / "aligned.parquet")
+    summary = sync_summary(result, params, table, extra)
+    plot_sync(folder / "sync.png", result, cam.t_ns, glove.t_ns)
+    write_sync_json(folder / "sync.json", summary)
+    return summary
+
+
+def sync_session(session: str | os.PathLike, params: SyncParams = SyncParams(), offset_ms: float | None = None
+                 ) -> dict:
+    """Sync a session folder in place (see the module docs); returns the sync.json content."""
+    cam, glove, reader = load_session_streams(session, params)
+    result = sync_streams(cam, glove, params, offset_ms=offset_ms)
+    extra = {"session": str(Path(session).resolve()), "glove_samples": int(len(glove.t_ns))}
+    return write_outputs(reader.path, cam, glove, result, params, extra)
+
+
+def params_with(window: tuple[float, float] | None = None, end_window_s: float | None = None,
+                base: SyncParams = SyncParams()) -> SyncParams:
+    p = base
+    if window is not None:
+        p = replace(p, window_s=window)
+    if end_window_s is not None:
+        p = replace(p, end_window_s=end_window_s)
+    return p
