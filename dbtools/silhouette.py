@@ -140,7 +140,7 @@ def _check_mask(mask: np.ndarray) -> np.ndarray:
     return m
 
 
-def inscribed_circle(mask: np.ndarray) -> tuple[float, float, float]:
+def inscribed_circle(mask: np.ndarray, search: np.ndarray | None = None) -> tuple[float, float, float]:
     """Centre and radius of the largest circle inscribed in the silhouette.
 
     The image border counts as outside the silhouette (the mask is padded with
@@ -149,6 +149,9 @@ def inscribed_circle(mask: np.ndarray) -> tuple[float, float, float]:
     Parameters
     ----------
     mask : (H, W) array, nonzero on the silhouette.
+    search : (H, W) array, optional
+        Nonzero where the centre may lie (e.g. the nearest part of the hand, to keep
+        the circle off a wide forearm); ignored if it holds no silhouette pixel.
 
     Returns
     -------
@@ -158,6 +161,11 @@ def inscribed_circle(mask: np.ndarray) -> tuple[float, float, float]:
     m = _check_mask(mask)
     padded = cv2.copyMakeBorder(m, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
     dist = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    if search is not None:
+        sp = cv2.copyMakeBorder((np.asarray(search) > 0).astype(np.uint8) & m, 1, 1, 1, 1,
+                                cv2.BORDER_CONSTANT, value=0)
+        if sp.any():
+            dist = np.where(sp > 0, dist, 0.0)
     idx = int(np.argmax(dist))
     cy, cx = divmod(idx, dist.shape[1])
     return float(cx - 1), float(cy - 1), float(dist[cy, cx])

@@ -48,6 +48,10 @@ class SigParams:
     """Parameters of signature extraction (defaults: the paper's values)."""
 
     tau_m: float = 0.25  #: τD, depth band above Dmin, metres
+    #: beyond the paper: the palm centre is searched only among silhouette pixels within this
+    #: depth (m) of the nearest ones, so a wide forearm receding from the camera cannot take the
+    #: inscribed circle (0 = the paper's plain maximum)
+    palm_tau_m: float = 0.12
     tau_size: int = 5  #: pixels
     tau_pi: float = 0.1  #: radii
     tau_value: float = 0.1  #: radii
@@ -160,7 +164,13 @@ def extract_signature(depth, params: SigParams = SigParams()) -> SigResult:
     try:
         d = depth_to_metres(depth)
         mask = nearest_silhouette(d, params.tau_m)
-        cx, cy, r = inscribed_circle(mask)
+        search = None
+        if params.palm_tau_m:
+            hand = d[mask > 0]
+            near = mask.astype(bool) & (d < np.partition(hand, min(10, hand.size - 1))[min(10, hand.size - 1)]
+                                        + params.palm_tau_m)
+            search = near if near.sum() >= 0.2 * hand.size else None
+        cx, cy, r = inscribed_circle(mask, search)
     except SegmentationError as e:
         raise FrameError(str(e)) from None
     b = trace_boundary(mask, cx, cy, r)
