@@ -1,7 +1,7 @@
 """Glove link under every fault: emulator -> pty -> driver -> daemon -> MCAP file, checked against truth.
 
 Streams at 100 Hz for 60 s (``--quick``: 10 s) with every fault of ``Faults.realistic``
-(16 ms FTDI latency timer, 1 ms jitter, 0.5 ms fixed latency, 80 ppm drift, drops,
+(16 ms FTDI latency timer, and once more with the 1 ms the driver sets when it can; 1 ms jitter, 0.5 ms fixed latency, 80 ppm drift, drops,
 garbage, truncation, error replies, unplug/replug), records through the real MCAP
 sink, reads the file back and prints, per link protocol:
 
@@ -37,13 +37,19 @@ from handdb.commands.glove import McapGloveSink  # noqa: E402
 
 def _source(t_ns: int) -> np.ndarray:
     t = t_ns / 1e9
-    return 0.6 + 0.5 * np.sin(2 * np.pi * 0.3 * t + np.arange(21) * 0.4) * np.r_[np.ones(10), 0.2, np.ones(10)]
+    return (
+        0.6
+        + 0.5
+        * np.sin(2 * np.pi * 0.3 * t + np.arange(21) * 0.4)
+        * np.r_[np.ones(10), 0.2, np.ones(10)]
+    )
 
 
-def run_one(protocol: str, duration_s: float, seed: int) -> dict:
+def run_one(protocol: str, duration_s: float, seed: int, ftdi_timer_ms: float = 16.0) -> dict:
     from mcap.reader import make_reader
 
     faults = Faults.realistic(seed)
+    faults.ftdi_timer_ms = ftdi_timer_ms
     glove = SimGlove(_source, protocol=protocol, faults=faults)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "glove.mcap"
@@ -55,7 +61,9 @@ def run_one(protocol: str, duration_s: float, seed: int) -> dict:
             wall = time.monotonic() - t0
         raw, events = [], []
         with open(path, "rb") as f:
-            for _s, ch, msg, dec in make_reader(f, decoder_factories=decoder_factories()).iter_decoded_messages():
+            for _s, ch, msg, dec in make_reader(
+                f, decoder_factories=decoder_factories()
+            ).iter_decoded_messages():
                 if ch.topic == "/glove/raw":
                     raw.append((dec, msg.publish_time))
                 elif ch.topic == "/events":
@@ -106,17 +114,27 @@ def main() -> int:
     dur = 10.0 if args.quick else 60.0
     protos = ("8bit", "16bit") if args.protocol == "both" else (args.protocol,)
     results = [run_one(p, dur, args.seed) for p in protos]
+    # the driver lowers a real FTDI adapter's latency timer to 1 ms when it may (sysfs)
+    results.append(run_one("8bit", dur, args.seed, ftdi_timer_ms=1.0))
     ok = True
     for r in results:
         e = r["ts_err_ms"]
-        print(f"[{r['protocol']}] {r['duration_s']:.0f} s at 100 Hz, every fault on "
-              f"(unplugs {r['unplugs']}, garbage bytes {r['garbage_bytes']})")
-        print(f"  sent {r['sent']}  received {r['received']}  lost-to-faults {r['lost_to_faults']} {r['by_fate']}  "
-              f"lost-other {r['lost_other']}  in flight at stop {r['in_flight_at_stop']}  invented {r['invented']}  raw mismatches {r['raw_mismatch']}")
-        print(f"  events account for {r['events_lost_total']} of {r['sent'] - r['received']} lost samples; "
-              f"events {r['events']}")
-        print(f"  timestamp error vs truth: p50 {e['p50']:.3f} ms  p90 {e['p90']:.3f}  p99 {e['p99']:.3f}  "
-              f"max {e['max']:.3f}  (goal p99 < 2 ms)")
+        print(
+            f"[{r['protocol']}, FTDI timer {r['faults']['ftdi_timer_ms']:.0f} ms] {r['duration_s']:.0f} s at 100 Hz, every fault on "
+            f"(unplugs {r['unplugs']}, garbage bytes {r['garbage_bytes']})"
+        )
+        print(
+            f"  sent {r['sent']}  received {r['received']}  lost-to-faults {r['lost_to_faults']} {r['by_fate']}  "
+            f"lost-other {r['lost_other']}  in flight at stop {r['in_flight_at_stop']}  invented {r['invented']}  raw mismatches {r['raw_mismatch']}"
+        )
+        print(
+            f"  events account for {r['events_lost_total']} of {r['sent'] - r['received']} lost samples; "
+            f"events {r['events']}"
+        )
+        print(
+            f"  timestamp error vs truth: p50 {e['p50']:.3f} ms  p90 {e['p90']:.3f}  p99 {e['p99']:.3f}  "
+            f"max {e['max']:.3f}  (goal p99 < 2 ms)"
+        )
         ok &= r["lost_other"] == 0 and r["invented"] == 0 and r["raw_mismatch"] == 0
     out = ROOT / "bench" / "results"
     out.mkdir(parents=True, exist_ok=True)

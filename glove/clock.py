@@ -41,7 +41,7 @@ class ClockMapper:
         wrap_ns: int | None = None,
         known_latency_ns: int = 0,
         reset_jump_ns: int = 10_000_000_000,
-        skew_window_s: float = 20.0,
+        skew_window_s: float = 60.0,
         skew_bin_s: float = 0.25,
     ) -> None:
         if rate_error_ppm < 0:

@@ -43,6 +43,27 @@ from .protocol import (
 from .samples import GloveEvent, GloveSample
 
 
+def set_low_latency(port: str, ms: int = 1) -> str:
+    """Lower the FTDI latency timer of a ttyUSB port (sysfs; default 16 ms) to ``ms``.
+
+    Returns a one-line note of what happened (not an error: other adapters have no such timer).
+    """
+    import os
+
+    name = os.path.basename(os.path.realpath(port))
+    knob = f"/sys/bus/usb-serial/devices/{name}/latency_timer"
+    if not os.path.exists(knob):
+        return f"{port}: no FTDI latency timer ({knob} absent)"
+    try:
+        with open(knob) as f:
+            old = f.read().strip()
+        with open(knob, "w") as f:
+            f.write(str(ms))
+        return f"{port}: FTDI latency timer {old} -> {ms} ms"
+    except OSError as e:
+        return f"{port}: could not lower the FTDI latency timer ({e.strerror}); use a udev rule"
+
+
 def find_ports() -> list[str]:
     """Serial ports with the FTDI VID:PID 0403:6001 that CyberGloves use."""
     from serial.tools import list_ports
@@ -243,7 +264,7 @@ class CyberGlove:
         lost = 0
         if kind == "disconnected" and self._last_time_ns is not None and self.mode == "stream":
             # samples the glove made after the last one we got, up to now, died in the link
-            lost = max(0, int((now - self._last_time_ns) // self.period_ns) - 1)
+            lost = max(0, int((now - self._last_time_ns) // self.period_ns))
         partial = self._parser.reset() if self._parser else 0
         try:
             self._ser.close()

@@ -306,13 +306,15 @@ class GloveEmulator:
             self._emit(bytes(g), [], now)
         if fate == "drop":
             return
+        # a hardware glove starts sending at its sampling instant, however late this thread runs
+        start = min(now, t_ns)
         if fate == "error":
-            self._emit(b"es", [idx], now)
+            self._emit(b"es", [idx], start)
             return
         data = encode_record(raw, fmt, dev_ns, status=1 | (self.light << 2), header=header)
         if fate == "truncate":
             data = data[: int(rng.integers(1, len(data)))]
-        self._emit(data, [idx], now)
+        self._emit(data, [idx], start)
 
     def _stream(self, now: int) -> None:
         if self.streaming is None:

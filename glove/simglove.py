@@ -25,11 +25,21 @@ class SimGlove:
     driver_kw : extra ``CyberGlove`` arguments.
     """
 
-    def __init__(self, source: PoseSource | None = None, *, n_sensors: int = 22, protocol: str = "8bit",
-                 rate_hz: float = 100.0, calibration: Calibration | None = None, faults: Faults | None = None,
-                 **driver_kw) -> None:
+    def __init__(
+        self,
+        source: PoseSource | None = None,
+        *,
+        n_sensors: int = 22,
+        protocol: str = "8bit",
+        rate_hz: float = 100.0,
+        calibration: Calibration | None = None,
+        faults: Faults | None = None,
+        **driver_kw,
+    ) -> None:
         self.calibration = (calibration or Calibration.default(22)).with_sensors(n_sensors)
-        self.emulator = GloveEmulator(source, n_sensors=n_sensors, calibration=self.calibration, faults=faults)
+        self.emulator = GloveEmulator(
+            source, n_sensors=n_sensors, calibration=self.calibration, faults=faults
+        )
         self.protocol, self.rate_hz, self.driver_kw = protocol, rate_hz, driver_kw
         self.driver: CyberGlove | None = None
 
@@ -39,8 +49,9 @@ class SimGlove:
 
     def open(self):
         self.emulator.start()
-        self.driver = CyberGlove(str(self.emulator.path), protocol=self.protocol, rate_hz=self.rate_hz,
-                                 **self.driver_kw)
+        self.driver = CyberGlove(
+            str(self.emulator.path), protocol=self.protocol, rate_hz=self.rate_hz, **self.driver_kw
+        )
         try:
             return self.driver.open()
         except BaseException:

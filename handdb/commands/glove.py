@@ -22,15 +22,36 @@ def _add_fault_flags(p) -> None:
     g = p.add_argument_group("faults (all off by default)")
     g.add_argument("--latency-ms", type=float, default=0.0, help="fixed extra latency")
     g.add_argument("--drift-ppm", type=float, default=0.0, help="device clock drift")
-    g.add_argument("--jitter-ms", type=float, default=0.0, help="random delay per USB transfer, 0..J ms")
-    g.add_argument("--ftdi-timer-ms", type=float, default=0.0, help="FTDI-like latency timer (16 on real adapters)")
+    g.add_argument(
+        "--jitter-ms", type=float, default=0.0, help="random delay per USB transfer, 0..J ms"
+    )
+    g.add_argument(
+        "--ftdi-timer-ms",
+        type=float,
+        default=0.0,
+        help="FTDI-like latency timer (16 on real adapters)",
+    )
     g.add_argument("--drop-rate", type=float, default=0.0, help="fraction of samples never sent")
-    g.add_argument("--garbage-rate", type=float, default=0.0, help="probability of garbage bytes before a sample")
+    g.add_argument(
+        "--garbage-rate",
+        type=float,
+        default=0.0,
+        help="probability of garbage bytes before a sample",
+    )
     g.add_argument("--truncate-rate", type=float, default=0.0, help="fraction of records cut short")
-    g.add_argument("--error-rate", type=float, default=0.0, help="fraction of samples replaced by error replies")
-    g.add_argument("--unplug-every-s", type=float, default=0.0, help="mean time between unplugs (0 = never)")
+    g.add_argument(
+        "--error-rate",
+        type=float,
+        default=0.0,
+        help="fraction of samples replaced by error replies",
+    )
+    g.add_argument(
+        "--unplug-every-s", type=float, default=0.0, help="mean time between unplugs (0 = never)"
+    )
     g.add_argument("--unplug-s", type=float, default=0.5, help="how long an unplug lasts")
-    g.add_argument("--realistic-faults", action="store_true", help="every fault on at a realistic rate")
+    g.add_argument(
+        "--realistic-faults", action="store_true", help="every fault on at a realistic rate"
+    )
     g.add_argument("--seed", type=int, default=0)
 
 
@@ -40,9 +61,19 @@ def _faults(args):
     if args.realistic_faults:
         return Faults.realistic(args.seed)
     try:
-        return Faults(args.latency_ms, args.drift_ppm, args.jitter_ms, args.ftdi_timer_ms, args.drop_rate,
-                      args.garbage_rate, args.truncate_rate, args.error_rate, args.unplug_every_s, args.unplug_s,
-                      seed=args.seed)
+        return Faults(
+            args.latency_ms,
+            args.drift_ppm,
+            args.jitter_ms,
+            args.ftdi_timer_ms,
+            args.drop_rate,
+            args.garbage_rate,
+            args.truncate_rate,
+            args.error_rate,
+            args.unplug_every_s,
+            args.unplug_s,
+            seed=args.seed,
+        )
     except ValueError as e:
         raise UserError(f"fault flags: {e}") from None
 
@@ -64,8 +95,12 @@ def register(sub) -> None:
 
     e = gsub.add_parser("emulate", help="run the CyberGlove emulator on a pty and print its path")
     e.add_argument("--sensors", type=int, choices=(18, 22), default=22)
-    e.add_argument("--protocol", choices=("8bit", "16bit"), default="16bit",
-                   help="16bit: a CyberGlove III (both link protocols); 8bit: a CyberGlove II")
+    e.add_argument(
+        "--protocol",
+        choices=("8bit", "16bit"),
+        default="16bit",
+        help="16bit: a CyberGlove III (both link protocols); 8bit: a CyberGlove II",
+    )
     e.add_argument("--source", choices=("flat", "sim"), default="sim", help="pose source")
     e.add_argument("--calibration", help="the emulated glove's true calibration file")
     e.add_argument("--duration", type=float, default=None, help="seconds (default: until Ctrl-C)")
@@ -80,7 +115,10 @@ def register(sub) -> None:
     r.add_argument("--protocol", choices=("8bit", "16bit"), default="8bit")
     r.add_argument("--rate", type=float, default=100.0, help="sample rate, Hz")
     r.add_argument("--sensors", type=int, choices=(18, 22), default=22, help="(sim only)")
-    r.add_argument("--calibration", help="calibration file (.json/.toml/.cal); default: an uncalibrated default")
+    r.add_argument(
+        "--calibration",
+        help="calibration file (.json/.toml/.cal); default: an uncalibrated default",
+    )
     _add_fault_flags(r)
     r.set_defaults(func=run_record)
 
@@ -93,8 +131,13 @@ def register(sub) -> None:
     v.add_argument("src")
     v.add_argument("dst")
     v.set_defaults(func=run_cal_convert)
-    f = csub.add_parser("fit", help="least-squares fit from calibration poses (.npz with u, angles21[, extras])")
-    f.add_argument("poses", help=".npz: u (N,n) normalised readings, angles21 (N,21) rad, optional extras (N,3)")
+    f = csub.add_parser(
+        "fit", help="least-squares fit from calibration poses (.npz with u, angles21[, extras])"
+    )
+    f.add_argument(
+        "poses",
+        help=".npz: u (N,n) normalised readings, angles21 (N,21) rad, optional extras (N,3)",
+    )
     f.add_argument("out", help="calibration file to write (.json/.toml)")
     f.set_defaults(func=run_cal_fit)
     p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
@@ -108,7 +151,9 @@ class _Stopper:
         self.callback = callback
 
     def __enter__(self):
-        self._old = {s: signal.signal(s, lambda *_: self.callback()) for s in (signal.SIGINT, signal.SIGTERM)}
+        self._old = {
+            s: signal.signal(s, lambda *_: self.callback()) for s in (signal.SIGINT, signal.SIGTERM)
+        }
         return self
 
     def __exit__(self, *exc) -> None:
@@ -122,13 +167,22 @@ def run_emulate(args) -> int:
 
     cal = load_calibration(args.calibration) if args.calibration else Calibration.default(22)
     src = _motion_source(args.duration or 600.0, args.seed) if args.source == "sim" else None
-    emu = GloveEmulator(src, n_sensors=args.sensors, calibration=cal, faults=_faults(args),
-                        usb16=args.protocol == "16bit")
+    emu = GloveEmulator(
+        src,
+        n_sensors=args.sensors,
+        calibration=cal,
+        faults=_faults(args),
+        usb16=args.protocol == "16bit",
+    )
     done = {"stop": False}
     with emu, _Stopper(lambda: done.update(stop=True)):
         print(emu.path, flush=True)
-        print(f"emulating a {args.sensors}-sensor CyberGlove {'III' if args.protocol == '16bit' else 'II'} "
-              f"on {emu.path} -> {Path(emu.path).resolve()}; Ctrl-C to stop", file=sys.stderr, flush=True)
+        print(
+            f"emulating a {args.sensors}-sensor CyberGlove {'III' if args.protocol == '16bit' else 'II'} "
+            f"on {emu.path} -> {Path(emu.path).resolve()}; Ctrl-C to stop",
+            file=sys.stderr,
+            flush=True,
+        )
         end = None if args.duration is None else time.monotonic() + args.duration
         while not done["stop"] and (end is None or time.monotonic() < end):
             time.sleep(0.05)
@@ -147,8 +201,14 @@ def _open_glove(args):
         from glove.simglove import SimGlove
 
         true_cal = Calibration.default(22)
-        g = SimGlove(_motion_source(args.duration or 600.0, args.seed), n_sensors=args.sensors,
-                     protocol=args.protocol, rate_hz=args.rate, calibration=true_cal, faults=_faults(args))
+        g = SimGlove(
+            _motion_source(args.duration or 600.0, args.seed),
+            n_sensors=args.sensors,
+            protocol=args.protocol,
+            rate_hz=args.rate,
+            calibration=true_cal,
+            faults=_faults(args),
+        )
         return g, cal or g.calibration, {"kind": "sim", "protocol": args.protocol}
     if kind == "cyberglove":
         from glove.cyberglove import CyberGlove
@@ -197,15 +257,40 @@ class McapGloveSink:
 
         if isinstance(item, GloveSample):
             ang = self._angles(item)
-            self.w.write_proto(TOPIC_JOINTS, M.joint_states(self.names, ang, item.time_ns), item.host_ns, item.time_ns)
-            self.w.write_json(TOPIC_RAW, {"seq": item.seq, "host_ns": item.host_ns, "device_ns": item.device_ns,
-                                          "time_ns": item.time_ns, "raw": item.raw.tolist(), "raw_max": item.raw_max,
-                                          "status": item.status, "connection": item.connection},
-                              item.host_ns, item.time_ns)
+            self.w.write_proto(
+                TOPIC_JOINTS,
+                M.joint_states(self.names, ang, item.time_ns),
+                item.host_ns,
+                item.time_ns,
+            )
+            self.w.write_json(
+                TOPIC_RAW,
+                {
+                    "seq": item.seq,
+                    "host_ns": item.host_ns,
+                    "device_ns": item.device_ns,
+                    "time_ns": item.time_ns,
+                    "raw": item.raw.tolist(),
+                    "raw_max": item.raw_max,
+                    "status": item.status,
+                    "connection": item.connection,
+                },
+                item.host_ns,
+                item.time_ns,
+            )
         else:
-            self.w.write_json(TOPIC_EVENTS, M.event(item.kind, item.message, lost=item.lost, source="glove",
-                                                    **{k: v for k, v in item.detail.items() if k not in ("kind", "message")}),
-                              item.host_ns, item.host_ns)
+            self.w.write_json(
+                TOPIC_EVENTS,
+                M.event(
+                    item.kind,
+                    item.message,
+                    lost=item.lost,
+                    source="glove",
+                    **{k: v for k, v in item.detail.items() if k not in ("kind", "message")},
+                ),
+                item.host_ns,
+                item.host_ns,
+            )
 
 
 def run_record(args) -> int:
@@ -218,8 +303,13 @@ def run_record(args) -> int:
     glove, cal, meta = _open_glove(args)
     events = glove.open()  # DeviceError here leaves no file behind
     meta = {k: str(v) for k, v in meta.items()}
-    meta.update(rate_hz=str(args.rate), n_sensors=str(getattr(glove, "n_sensors", None) or
-                                                     getattr(getattr(glove, "driver", None), "n_sensors", "")))
+    meta.update(
+        rate_hz=str(args.rate),
+        n_sensors=str(
+            getattr(glove, "n_sensors", None)
+            or getattr(getattr(glove, "driver", None), "n_sensors", "")
+        ),
+    )
     try:
         writer = McapDeviceWriter(out, "glove", {"glove": meta})
     except BaseException:
@@ -237,11 +327,21 @@ def run_record(args) -> int:
         emu = getattr(glove, "emulator", None)
         if emu is not None:
             t = emu.truth
-            writer.add_metadata("glove_clock_truth", {"drift_ppm": str(t.drift_ppm),
-                                                      "device_offsets_ns": json.dumps(t.clock_offsets_ns),
-                                                      "emulator_t0_ns": str(emu.t0_ns), **{k: str(v) for k, v in t.counts().items()}})
-            writer.attach("emulator_truth.json", json.dumps(t.to_dict()).encode(), "application/json")
-    print(f"{out}: {stats.samples} samples, events {stats.events}, lost (reported) {stats.lost_reported}")
+            writer.add_metadata(
+                "glove_clock_truth",
+                {
+                    "drift_ppm": str(t.drift_ppm),
+                    "device_offsets_ns": json.dumps(t.clock_offsets_ns),
+                    "emulator_t0_ns": str(emu.t0_ns),
+                    **{k: str(v) for k, v in t.counts().items()},
+                },
+            )
+            writer.attach(
+                "emulator_truth.json", json.dumps(t.to_dict()).encode(), "application/json"
+            )
+    print(
+        f"{out}: {stats.samples} samples, events {stats.events}, lost (reported) {stats.lost_reported}"
+    )
     return 0
 
 
@@ -274,7 +374,9 @@ def run_cal_fit(args) -> int:
         u, a = z["u"], z["angles21"]
         e = z["extras"] if "extras" in z.files else None
     except (OSError, ValueError, KeyError) as err:
-        raise DataError(f"{args.poses}: not a calibration-pose .npz with u and angles21 ({err})") from None
+        raise DataError(
+            f"{args.poses}: not a calibration-pose .npz with u and angles21 ({err})"
+        ) from None
     cal, rep = fit_calibration(u, a, e)
     cal.info["residual_rad"] = json.dumps(rep.joint_rms)
     cal.save(args.out)
