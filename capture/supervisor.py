@@ -92,7 +92,8 @@ class Supervisor:
             print(f"\nhanddb record: could not log event {kind}: {e}", file=self.out)
 
     def _say(self, text: str) -> None:
-        print(f"\r\033[K{text}", file=self.out, flush=True)
+        prefix = "\r\033[K" if self.out.isatty() else ""
+        print(f"{prefix}{text}", file=self.out, flush=True)
 
     def _start(self, d: DaemonSpec) -> None:
         n = len(d.files)
@@ -289,7 +290,11 @@ class Supervisor:
         elapsed = max(t_rel, 1e-3)
         free = shutil.disk_usage(self.session).free
         parts.append(f"{total / 1e6 / elapsed:5.1f} MB/s  free {free / 1e9:.1f} GB")
-        print("\r\033[K" + " | ".join(parts), end="", file=self.out, flush=True)
+        if self.out.isatty():
+            print("\r\033[K" + " | ".join(parts), end="", file=self.out, flush=True)
+        elif time.monotonic() - getattr(self, "_last_plain", 0.0) >= 5.0:  # logs: a line every 5 s
+            self._last_plain = time.monotonic()
+            print(" | ".join(parts), file=self.out, flush=True)
 
     def _shutdown(self) -> None:
         for d in self.daemons:

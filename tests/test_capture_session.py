@@ -212,3 +212,55 @@ def test_sim_glove_and_camera_share_one_timeline(tmp_path):
     pred = off + (host - boot) * (1 + drift * 1e-6)
     assert np.abs(dev - pred).max() < 30e6  # within the link's transport delay + tick resolution
     assert doctor(out) == []
+
+
+def test_one_daemon_dying_is_reported_and_the_other_keeps_recording(tmp_path):
+    pytest.importorskip("glove.emulator")
+    out = tmp_path / "die"
+    proc = subprocess.Popen([PY, "-m", "handdb", "record", str(out), "--camera", "sim", "--glove", "sim",
+                             "--duration", "4", "--fast"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, start_new_session=True)
+    t_end = time.monotonic() + 60
+    pid = None
+    while time.monotonic() < t_end and pid is None:
+        try:
+            st = json.loads((out / ".status" / "glove.json").read_text())
+            if st.get("state") == "recording" and st.get("samples", 0) > 20:
+                pid = st["pid"]
+        except (OSError, ValueError):
+            pass
+        time.sleep(0.05)
+    assert pid is not None
+    os.kill(pid, signal.SIGKILL)
+    _out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 1
+    assert "glove daemon died" in err.decode()
+    r = SessionReader(out)
+    assert len(r.frame_times()) == 120  # the camera finished its recording
+    died = [e for e in r.events() if e["kind"] == "daemon_died"]
+    assert died and died[0]["device"] == "glove"
+    assert r.manifest["devices"]["glove"]["state"] == "failed"
+    assert any("glove" in p for p in doctor(out))
+
+
+def test_disk_full_stops_cleanly(tmp_path):
+    from capture.recording import load_config, plan
+    from capture.supervisor import Supervisor
+
+    cfg = load_config(None)
+    cfg["session"]["duration_s"] = 30.0
+    cfg["sim"]["realtime"] = False
+    out = tmp_path / "full"
+    out.mkdir()
+    daemons, duration, prompts, truth = plan(cfg, out)
+    import io
+
+    log = io.StringIO()
+    sup = Supervisor(out, cfg, daemons, duration, prompts, truth, out=log, disk_warn_bytes=10**18,
+                     disk_stop_bytes=10**18)
+    assert sup.run() == 0
+    r = SessionReader(out)
+    assert r.manifest["stop_reason"] == "disk full" and "disk almost full" in log.getvalue()
+    assert {"disk_warning", "disk_full"} & {e["kind"] for e in r.events()}
+    assert all(fi["finished"] for fi in r.manifest["devices"]["camera"]["file_info"].values())
+    assert len(r.frame_times()) < 900
