@@ -1,30 +1,45 @@
-"""Baseline recognizers. ``nn-pose``: the nearest database pose found with the query's ground
-truth (mean absolute joint-angle difference, SIG eq. 1) — the paper's NN bound on how well any
-nearest-neighbour method could do with this database."""
+"""Baseline recognizers.
+
+``nn-pose``: the SIG paper's NN bound — the database entry nearest to the query's *true* pose.
+Not a recognizer (it reads the ground truth), it shows how well any nearest-neighbour method
+could do with this database. By default "nearest" is measured in the benchmark's own error
+metric (mean fingertip distance of the wrist-centred forward-kinematics points, see
+``recognizers.metrics.hand_points``), so its fingertip error is a true per-query lower bound for
+SIG1; ``metric="angles"`` uses eq. (1) over the 21 joint angles instead.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
-from dbtools.handmodel import N_WRIST
+from dbtools.handmodel import N_WRIST, TIP_POINTS
 from recognizers.base import FrameError, Prediction, Recognizer, register_method
+from recognizers.metrics import hand_points
 
 __all__ = ["NearestPoseOracle"]
 
 
 class NearestPoseOracle(Recognizer):
-    """Uses the query's true pose: not a recognizer, a bound."""
+    """The nearest database pose to the query's ground truth."""
 
     name = "nn-pose"
     tasks = ("classify", "regress")
 
-    def __init__(self, k: int = 5) -> None:
+    def __init__(self, k: int = 5, metric: str = "fingertips") -> None:
+        if metric not in ("fingertips", "angles"):
+            raise ValueError(f"metric must be 'fingertips' or 'angles', got {metric!r}")
         self.k = int(k)
+        self.metric = metric
         self.task = "regress"
+
+    def _features(self, poses: np.ndarray) -> np.ndarray:
+        if self.metric == "angles":
+            return poses[:, N_WRIST:]
+        return hand_points(poses)[:, list(TIP_POINTS), :]
 
     def fit(self, db) -> "NearestPoseOracle":
         poses = np.asarray(db.poses, np.float64)
-        ok = np.all(np.isfinite(poses[:, N_WRIST:]), 1)
+        ok = np.all(np.isfinite(poses), 1)
         if not ok.any():
             raise FrameError("nn-pose needs database poses; this database has none")
         self.poses = poses[ok]
@@ -32,24 +47,30 @@ class NearestPoseOracle(Recognizer):
         labels = db.labels
         self.labels = (np.asarray(labels, dtype=object)[ok] if labels is not None
                        else np.full(ok.sum(), None, dtype=object))
-        self._angles = self.poses[:, N_WRIST:]
+        self._feat = self._features(self.poses)
         return self
 
     def predict_one(self, sample) -> Prediction:
         q = np.asarray(sample.pose, np.float64)
-        if q.shape != (27,) or not np.all(np.isfinite(q[N_WRIST:])):
+        if q.shape != (27,) or not np.all(np.isfinite(q)):
             raise FrameError(f"sample {sample.id} has no ground-truth pose")
-        d = np.abs(self._angles - q[N_WRIST:]).mean(1)
+        f = self._features(q[None])[0]
+        if self.metric == "angles":
+            d = np.degrees(np.abs(self._feat - f).mean(1))
+        else:
+            d = np.linalg.norm(self._feat - f, axis=-1).mean(1)
         kk = min(self.k, d.size)
         idx = np.argpartition(d, kk - 1)[:kk]
         idx = idx[np.argsort(d[idx], kind="stable")]
         b = int(idx[0])
         return Prediction(label=self.labels[b], pose=self.poses[b].copy(),
                           neighbours=[str(self.ids[i]) for i in idx],
-                          distances=[float(np.degrees(d[i])) for i in idx])
+                          distances=[float(d[i]) for i in idx])
 
     def params(self) -> dict:
-        return {"k": self.k, "distance": "mean |joint angle difference| over the 21 angles (deg)"}
+        unit = "deg, mean |angle difference| over 21 angles" if self.metric == "angles" else \
+            "mm, mean fingertip distance (wrist-centred FK)"
+        return {"k": self.k, "metric": self.metric, "distance": unit}
 
 
 register_method("nn-pose", lambda **kw: NearestPoseOracle(**kw))
