@@ -12,9 +12,13 @@ with 'G'.  ``poll(timeout_s)`` returns the samples and events that arrived:
   minimum-offset estimator of ``glove.clock`` (the USB latency jitter does not
   end up in ``GloveSample.time_ns``), and gaps between consecutive time stamps
   are reported as ``gap`` events with the number of samples missing;
-* a glove that falls silent for ``silence_timeout_s`` (default 0.1 s) or whose
-  port fails is reported (``silent`` / ``disconnected``) and reconnected with
-  exponential back-off, re-detected and re-configured, without raising.
+* a glove that falls silent for ``silence_timeout_s`` (default 0.1 s) is reported
+  at once (``silent``; ``resumed`` if data comes back on its own), and if it stays
+  silent it is reconnected at the back-off times; a port that fails is reported
+  (``disconnected``) and reconnected with exponential back-off, re-detected and
+  re-configured, without raising.  Records that arrive while a reconnection
+  drains the port are parsed, not thrown away; the device clock is kept across
+  a reconnection unless its time stamps show that the glove restarted.
 
 The first ``open()`` raises ``DeviceError`` with a one-line reason: no such
 port, permission denied, nothing answering, or something that is not a
@@ -133,6 +137,10 @@ class CyberGlove:
         self._last_time_ns: int | None = None
         self._poll_sent: int | None = None
         self._failed = False
+        self._pending: list[GloveSample | GloveEvent] = []
+        self._fresh = True
+        self._silent_since: int | None = None
+        self._dev_unwrapped = 0
 
     @property
     def raw_max(self) -> int:
@@ -218,7 +226,10 @@ class CyberGlove:
         ser = self._open_port()
         try:
             ser.write(STOP + b"^c")  # stop a stream left running; then drain
-            self._read_for(ser, 0.05)
+            drained = self._read_for(ser, 0.05)
+            if drained and self._parser is not None:  # records still on their way: keep them
+                for item in self._parser.feed(drained, time.monotonic_ns()):
+                    self._pending.extend(self._handle(item))
             ser.reset_input_buffer()
             reply = self._transact(ser, b"?S", b"?S", 4, "the sensor-count query")
             n = reply[2]
@@ -250,13 +261,17 @@ class CyberGlove:
         except BaseException:
             ser.close()
             raise
+        same = self.fmt == fmt
         self._ser, self.n_sensors, self.fmt = ser, n, fmt
         self._parser = StreamParser(fmt)
         lat = int(fmt.record_length * 10 * 1e9 / BAUDRATE)
-        self._clock = ClockMapper(self.rate_error_ppm, known_latency_ns=lat)
+        if not same or self._clock is None:  # else keep the clock: the glove may not have rebooted
+            self._clock = ClockMapper(self.rate_error_ppm, known_latency_ns=lat)
+            self._last_dev = None
+            self._dev_unwrapped = 0
+        self._fresh = True
+        self._silent_since = None
         self._last_rx = time.monotonic_ns()
-        self._last_dev = None
-        self._dev_unwrapped = 0
         self._poll_sent = None
         self._backoff = self.backoff_s[0]
 
@@ -300,7 +315,8 @@ class CyberGlove:
                 )
             ]
         self.connections += 1
-        return [
+        salvaged, self._pending = self._pending, []
+        return salvaged + [
             GloveEvent(
                 time.monotonic_ns(),
                 "reconnected",
@@ -345,19 +361,40 @@ class CyberGlove:
                 now = time.monotonic_ns()
         except (serial.SerialException, OSError) as e:
             return self._drop("disconnected", f"{self.port}: {e}", time.monotonic_ns())
-        out: list[GloveSample | GloveEvent] = []
+        out: list[GloveSample | GloveEvent] = self._pending
+        self._pending = []
         if data:
+            if self._silent_since is not None:
+                out.append(
+                    GloveEvent(
+                        now,
+                        "resumed",
+                        f"{self.port}: data again after {(now - self._last_rx) / 1e6:.0f} ms",
+                    )
+                )
+                self._silent_since = None
             self._last_rx = now
             for item in self._parser.feed(data, now):
                 out.extend(self._handle(item))
         elif now - self._last_rx > self.silence_timeout_s * 1e9 and (
             self.mode == "stream" or self._poll_sent
         ):
-            out.extend(
-                self._drop(
-                    "silent", f"{self.port}: no data for {(now - self._last_rx) / 1e6:.0f} ms", now
+            if (
+                self._silent_since is None
+            ):  # report at once; keep listening until the back-off says retry
+                self._silent_since = now
+                self._next_attempt = time.monotonic() + self._backoff
+                out.append(
+                    GloveEvent(
+                        now,
+                        "silent",
+                        f"{self.port}: no data for {(now - self._last_rx) / 1e6:.0f} ms",
+                    )
                 )
-            )
+            elif time.monotonic() >= self._next_attempt:
+                out.extend(
+                    self._drop("silent_reconnect", f"{self.port}: still silent; reconnecting", now)
+                )
         return out
 
     def _send_poll(self) -> None:
@@ -385,6 +422,10 @@ class CyberGlove:
             wrap = self.fmt.device_wrap_ns
             if self._last_dev is not None:
                 step = (dev - self._last_dev) % wrap
+                if self._fresh and (step == 0 or step > min(wrap // 2, 60_000_000_000)):
+                    self._last_dev = None  # the glove rebooted: a new device clock
+                    self._clock.reset()
+                    return self._handle(item)
                 if step == 0 or step > min(wrap // 2, 60_000_000_000):
                     return [
                         GloveEvent(
@@ -409,6 +450,7 @@ class CyberGlove:
             else:
                 self._dev_unwrapped = dev
             self._last_dev = dev
+            self._fresh = False
             t = self._clock.update(item.host_ns, self._dev_unwrapped)
         elif self.mode == "poll" and self._poll_sent is not None:
             t = (self._poll_sent + item.host_ns) // 2

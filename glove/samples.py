@@ -38,7 +38,8 @@ class GloveSample:
 class GloveEvent:
     """Something that happened on the link.
 
-    ``kind``: ``connected``, ``reconnected``, ``disconnected``, ``silent``, ``reconnect_failed``,
+    ``kind``: ``connected``, ``reconnected``, ``disconnected``, ``silent``, ``resumed``,
+    ``silent_reconnect``, ``reconnect_failed``,
     ``resync`` (garbage skipped), ``error_reply``, ``bad_record``, ``gap`` (samples missing
     between two received ones, counted from the device time stamps), ``stopped``.
     ``lost`` is how many samples this event accounts for (``gap``, and the estimate for a
