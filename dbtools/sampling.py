@@ -26,8 +26,14 @@ Farthest-point iterations
     Each point keeps its distance to, and the index of, its nearest sample in
     Lambda.  When s joins, a point i whose nearest sample c has
     d(c, s) >= 2 d(i, c) cannot get closer to s (triangle inequality), so only
-    the others are measured.  The loop is exact, deterministic (fixed chunking,
-    ties to the smallest index) and parallel (numba ``prange``).
+    the others are measured, and a partial sum that already exceeds the current
+    distance is abandoned.  Rows are also grouped in blocks of consecutive rows
+    (a recording's neighbouring frames are close) with a centre and radius; a
+    block whose rows are all nearer to Lambda than d(centre, s) - radius is
+    skipped without touching its rows.  The loop is exact (up to floating
+    rounding in the pruning bounds, which are given a relative slack of 1e-12),
+    deterministic (fixed blocks and chunks, ties to the smallest index) and
+    parallel (numba ``prange``) for large inputs.
 """
 
 from __future__ import annotations
@@ -40,11 +46,11 @@ import numpy as np
 
 from dbtools.handmodel import N_ANGLES, N_POINTS, N_POSE, N_WRIST
 
-_N_CHUNKS = 256
+_BLOCK = 64  # rows per block of the block-level pruning
 _SLACK = 1e-9  # relative slack of the pair bound (floating rounding of r_i + r_j)
 
 
-@nb.njit(cache=True, inline="always")
+@nb.njit(cache=True, inline="always", fastmath={"nsz", "arcp", "contract", "reassoc"})
 def _dist(X, i, Y, j, g):
     """Eq. (1): mean over groups of g consecutive coordinates of their Euclidean norm."""
     d = X.shape[1]
@@ -223,18 +229,40 @@ def _dist_below(X, i, s, g, lim):
     return t
 
 
-def _fps_loop_py(X, g, first, second, max_k, eps, n_chunks):
+def _fps_loop_py(X, g, first, second, max_k, eps, block):
     n = X.shape[0]
-    n_par = X.shape[1] // g
+    dim = X.shape[1]
+    n_par = dim // g
     order = np.empty(max_k, np.int64)
     ins = np.empty(max_k)
     mind = np.full(n, np.inf)
     assign = np.zeros(n, np.int32)
-    dc = np.empty(max_k)
+    # blocks of consecutive rows: centre (mean), radius, and the best (max mind) row of each
+    nbk = (n + block - 1) // block
+    C = np.zeros((nbk, dim))
+    R = np.zeros(nbk)
+    bval = np.full(nbk, np.inf)
+    bidx = np.empty(nbk, np.int64)
+    for b in nb.prange(nbk):
+        lo = b * block
+        hi = min(n, lo + block)
+        for i in range(lo, hi):
+            for q in range(dim):
+                C[b, q] += X[i, q]
+        for q in range(dim):
+            C[b, q] /= hi - lo
+        r = 0.0
+        for i in range(lo, hi):
+            d = _dist(X, i, C, b, g)
+            if d > r:
+                r = d
+        R[b] = r
+        bidx[b] = lo
+    n_chunks = min(256, nbk)
+    bpc = (nbk + n_chunks - 1) // n_chunks
     cbest = np.empty(n_chunks, np.int64)
     cval = np.empty(n_chunks)
     meas = np.zeros(n_chunks, np.int64)
-    csize = (n + n_chunks - 1) // n_chunks
     k = 0
     s = first
     sd = np.inf
@@ -242,34 +270,62 @@ def _fps_loop_py(X, g, first, second, max_k, eps, n_chunks):
     while True:
         order[k] = s
         ins[k] = sd
-        # distances from the new sample to the current members
-        for m in nb.prange(k):
-            dc[m] = _dist(X, order[m], X, s, g)
         for c in nb.prange(n_chunks):
-            lo = c * csize
-            hi = min(n, lo + csize)
-            bi = -1
-            bv = -np.inf
+            cb = -1
+            cv = -np.inf
             cnt = 0
-            for i in range(lo, hi):
-                mi = mind[i]
-                if i == s:
-                    mind[i] = -1.0
+            # per block: distances from s to the members its rows are assigned to, computed on demand
+            memo_m = np.empty(block, np.int64)
+            memo_d = np.empty(block)
+            for b in range(c * bpc, min(nbk, (c + 1) * bpc)):
+                # no row of block b can come closer to s than d(centre, s) - radius
+                if (_dist(X, s, C, b, g) - R[b]) * (1.0 - 1e-12) - 1e-12 > bval[b]:
+                    if bval[b] > cv:
+                        cv = bval[b]
+                        cb = bidx[b]
                     continue
-                if mi >= 0.0 and not (k > 0 and dc[assign[i]] >= 2.0 * mi):
-                    t = _dist_below(X, i, s, g, mi * n_par)
-                    cnt += 1
-                    if t < mi * n_par:
-                        d = t / n_par
-                        if d < mi:
-                            mind[i] = d
-                            assign[i] = k
-                            mi = d
-                if mi > bv:
-                    bv = mi
-                    bi = i
-            cbest[c] = bi
-            cval[c] = bv
+                lo = b * block
+                hi = min(n, lo + block)
+                bi = -1
+                bv = -np.inf
+                nm = 0
+                for i in range(lo, hi):
+                    mi = mind[i]
+                    if i == s:
+                        mind[i] = -1.0
+                        mi = -1.0
+                        skip = True
+                    else:
+                        skip = mi < 0.0
+                    if not skip and k > 0:
+                        a = assign[i]
+                        j = 0
+                        while j < nm and memo_m[j] != a:
+                            j += 1
+                        if j == nm:
+                            memo_m[nm] = a
+                            memo_d[nm] = _dist(X, order[a], X, s, g)
+                            nm += 1
+                        skip = memo_d[j] >= 2.0 * mi
+                    if not skip:
+                        t = _dist_below(X, i, s, g, mi * n_par)
+                        cnt += 1
+                        if t < mi * n_par:
+                            d = t / n_par
+                            if d < mi:
+                                mind[i] = d
+                                assign[i] = k
+                                mi = d
+                    if mi > bv:
+                        bv = mi
+                        bi = i
+                bval[b] = bv
+                bidx[b] = bi
+                if bv > cv:
+                    cv = bv
+                    cb = bi
+            cbest[c] = cb
+            cval[c] = cv
             meas[c] += cnt
         k += 1
         # next candidate: largest distance, smallest index on ties
@@ -424,7 +480,7 @@ def low_dispersion_sample(X: np.ndarray, *, group: int = 1, epsilon: float = 0.0
     X = np.ascontiguousarray(Xg[:, perm, :].reshape(n, -1))
     k = n if max_samples is None else min(n, int(max_samples))
     loop = _fps_loop_par if X.size >= _PARALLEL_MIN_WORK else _fps_loop_serial
-    order, ins, disp, stop, meas = loop(X, group, i, j, k, float(epsilon), _N_CHUNKS)
+    order, ins, disp, stop, meas = loop(X, group, i, j, k, float(epsilon), _BLOCK)
     t2 = time.perf_counter()
     reason = {0: "max_samples", 1: "epsilon", 2: "exhausted"}[int(stop)]
     if reason == "max_samples" and k == n:

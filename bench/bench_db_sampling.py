@@ -1,0 +1,131 @@
+"""Benchmark of the low-dispersion sampler (SIG paper section 4) on this machine.
+
+Cases (times are wall clock on a shared 2-core machine; numba kernels warmed up first):
+
+1. "paper Omega": 14,230 poses of a simulated recording (``capture.sim_motion.session_motion``
+   at 30 fps: ASL letters + Xu postures held with transitions, wrist sweeps, random motion),
+   sampled at several epsilon, including epsilon = 0 (every pose ordered).
+2. 300,000 poses of 21 angles (the same kind of recording at 200 Hz) -> 10,000 samples.
+3. The real LIBRAS CyberGlove poses (3,100, ``dbtools.importers.libras``): |Lambda| at
+   epsilon = 5, 10, 20 degrees.
+4. (not with --quick) worst case: 300,000 poses drawn uniformly inside the joint limits
+   (no structure, so the triangle-inequality pruning helps little) -> 10,000 samples.
+
+Usage: ``.venv/bin/python bench/bench_db_sampling.py [--quick]``; writes
+``bench/results/db_sampling.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from _common import write_result  # noqa: E402
+
+from dbtools.datapaths import shared_data_dir  # noqa: E402
+from dbtools.handmodel import ANGLE_LOWER, ANGLE_UPPER  # noqa: E402
+from dbtools.sampling import low_dispersion_sample, pose_features  # noqa: E402
+
+
+def recording_poses(n: int, rate_hz: float, seed: int) -> np.ndarray:
+    """n poses (n, 27) of a simulated recording sampled at ``rate_hz``."""
+    from capture.sim_motion import RATE_HZ, session_motion
+    from dbtools.refposes import ASL_LETTERS, XU_POSTURES
+
+    step = max(1, int(round(RATE_HZ / rate_hz)))
+    duration = n * step / RATE_HZ * 1.05 + 30.0
+    m = session_motion(duration_s=duration, seed=seed, poses=tuple(ASL_LETTERS) + tuple(XU_POSTURES),
+                       random_s=duration / 4)
+    poses = m.poses[::step]
+    if len(poses) < n:
+        raise RuntimeError(f"motion too short: {len(poses)} < {n}")
+    return poses[:n]
+
+
+def run_case(name: str, X: np.ndarray, g: int, *, eps: float, k: int | None, unit: str = "deg") -> dict:
+    t = time.perf_counter()
+    r = low_dispersion_sample(X, group=g, epsilon=eps, max_samples=k)
+    wall = time.perf_counter() - t
+    out = {"case": name, "n_omega": len(X), "dim": X.shape[1], "epsilon": eps, "max_samples": k,
+           "n_lambda": int(len(r.order)), "dispersion": r.dispersion, "unit": unit,
+           "stop_reason": r.stop_reason, "wall_s": wall, "farthest_pair_s": r.timings_s["farthest_pair"],
+           "iterations_s": r.timings_s["iterations"], "pair_candidates": r.pair_stats.get("candidate_pairs"),
+           "distances_measured": r.distances_measured,
+           "farthest_pair_distance": float(r.insert_distance[1]) if len(r.order) > 1 else None}
+    print(f"  {name:<34} |Omega| {len(X):>7} -> |Lambda| {len(r.order):>6}  eps {eps:>5} max {str(k):>6}  "
+          f"{wall:7.3f} s (pair {r.timings_s['farthest_pair']:.3f} s)  dispersion {r.dispersion:7.3f} {unit}"
+          f"  [{r.stop_reason}]")
+    return out
+
+
+def libras_poses() -> np.ndarray | None:
+    from dbtools.importers.libras import libras_to_model, read_libras_csv
+    from dbtools.importers.report import ImportReport
+
+    src = shared_data_dir() / "libras-cyberglove"
+    if not src.is_dir():
+        return None
+    rep = ImportReport("libras", src, src)
+    raws = [read_libras_csv(p, rep, False)[0] for p in sorted(src.glob("*.csv"))]
+    angles, _ = libras_to_model(np.concatenate(raws))
+    return angles
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="smaller sizes (CI smoke run)")
+    args = ap.parse_args()
+    import numba
+
+    print(f"low-dispersion sampling benchmark ({numba.config.NUMBA_NUM_THREADS} numba threads)")
+    warm = np.random.default_rng(0).normal(size=(2000, 21))
+    low_dispersion_sample(warm, max_samples=50)
+    low_dispersion_sample(warm[:100], max_samples=50)
+    results = []
+
+    print("1. paper-sized Omega: 14,230 poses of a simulated recording at 30 fps")
+    poses = recording_poses(14230, 30.0, seed=1)
+    X, g = pose_features(poses, "angles")
+    for eps in (0.0, 2.0, 5.0, 10.0):
+        results.append(run_case(f"omega14230 eps={eps}", X, g, eps=eps, k=None))
+    Xp, gp = pose_features(poses, "positions")
+    results.append(run_case("omega14230 positions eps=5mm", Xp, gp, eps=5.0, k=None, unit="mm"))
+
+    n_big, k_big = (50_000, 2_000) if args.quick else (300_000, 10_000)
+    print(f"2. {n_big:,} poses of 21 angles (simulated recording at 200 Hz) -> {k_big:,} samples")
+    big = recording_poses(n_big, 200.0, seed=2)
+    Xb, gb = pose_features(big, "angles")
+    results.append(run_case(f"recording{n_big} max={k_big}", Xb, gb, eps=0.0, k=k_big))
+
+    print("3. LIBRAS CyberGlove, 3,100 real poses")
+    lib = libras_poses()
+    libras = {}
+    if lib is None:
+        print("  skipped: libras-cyberglove not found under", shared_data_dir())
+    else:
+        Xl, gl = pose_features(lib, "angles")
+        for eps in (5.0, 10.0, 20.0):
+            r = run_case(f"libras eps={eps}", Xl, gl, eps=eps, k=None)
+            results.append(r)
+            libras[str(eps)] = r["n_lambda"]
+
+    if not args.quick:
+        print(f"4. worst case: {n_big:,} poses uniform inside the joint limits -> {k_big:,} samples")
+        U = np.rad2deg(np.random.default_rng(3).uniform(ANGLE_LOWER, ANGLE_UPPER, size=(n_big, 21)))
+        results.append(run_case(f"uniform{n_big} max={k_big}", U, 1, eps=0.0, k=k_big))
+
+    path = write_result("db_sampling", {"quick": args.quick, "cases": results, "libras_lambda_sizes": libras,
+                                        "threads": numba.config.NUMBA_NUM_THREADS})
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
