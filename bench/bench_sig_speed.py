@@ -32,7 +32,8 @@ from recognizers.sig.index import IndexParams, SignatureIndex  # noqa: E402
 from recognizers.sig.signature import SigParams, extract_signature  # noqa: E402
 
 
-def _time_extract(frames, params=SigParams(), repeat=1):
+def _time_extract(frames, params=None, repeat=1):
+    params = params or SigParams()
     extract_signature(frames[0], params)  # compile
     ts = []
     for d in frames:

@@ -129,7 +129,7 @@ def run_benchmark(train_db, test_db, methods: Sequence[str], task: str, out: str
     test_ids = list(test_db.ids)
     truth_labels = list(test_db.labels) if test_db.labels is not None else [None] * len(test_db)
     truth_poses = np.asarray(test_db.poses, np.float64)
-    train_pose = dict(zip(train_db.ids, np.asarray(train_db.poses, np.float64)))
+    train_pose = dict(zip(train_db.ids, np.asarray(train_db.poses, np.float64), strict=True))
     has_labels = any(t is not None for t in truth_labels)
     if task == "classify" and not has_labels:
         raise UserError(f"{getattr(test_db, 'root', 'test database')}: no labels to classify")
@@ -236,7 +236,7 @@ def _write_predictions(path: Path, ids, labels, preds, pairs) -> None:
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["id", "label", "predicted", "error", "ms", "neighbours", "distances"])
-        for i, (p, (_, s)) in enumerate(zip(preds, pairs)):
+        for i, (p, (_, s)) in enumerate(zip(preds, pairs, strict=True)):
             w.writerow([ids[i], labels[i], p.label, p.error or "", f"{s * 1e3:.3f}",
                         " ".join(p.neighbours), " ".join(f"{d:.5g}" for d in p.distances)])
 

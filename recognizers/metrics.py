@@ -19,9 +19,9 @@ def confusion_matrix(truth: list, pred: list, labels: list[str] | None = None
     (frames the method could not answer)."""
     if labels is None:
         labels = sorted({str(t) for t in truth if t is not None})
-    pos = {l: i for i, l in enumerate(labels)}
+    pos = {lab: i for i, lab in enumerate(labels)}
     cm = np.zeros((len(labels), len(labels) + 1), np.int64)
-    for t, p in zip(truth, pred):
+    for t, p in zip(truth, pred, strict=True):
         if t is None or str(t) not in pos:
             continue
         j = len(labels) if p is None else pos.get(str(p))
@@ -34,7 +34,7 @@ def confusion_matrix(truth: list, pred: list, labels: list[str] | None = None
 def classification_scores(truth: list, pred: list) -> dict:
     """Accuracy as a fraction of all labelled queries (a frame error counts as wrong), the
     accuracy over answered queries, and per-class numbers with the most frequent confusion."""
-    pairs = [(str(t), None if p is None else str(p)) for t, p in zip(truth, pred) if t is not None]
+    pairs = [(str(t), None if p is None else str(p)) for t, p in zip(truth, pred, strict=True) if t is not None]
     n = len(pairs)
     correct = sum(t == p for t, p in pairs)
     answered = sum(p is not None for _, p in pairs)

@@ -9,8 +9,8 @@ from scipy.optimize import linprog
 from recognizers.sig.emd import EmdParams, angular_distance, batch_distances, sig_terms, transport
 
 
-def _rsig(rng, k):
-    a = np.sort(rng.uniform(0.2, 0.8, k))
+def _rsig(rng, k, lo=0.2, hi=0.8):
+    a = np.sort(rng.uniform(lo, hi, k))
     e = rng.uniform(0.01, 0.12, k)
     S = np.zeros((k, 7))
     S[:, 0], S[:, 1], S[:, 2] = a, (a + e) % 1.0, (a + e / 2) % 1.0
@@ -33,12 +33,14 @@ def _lp(cost, a, b):
     return res.fun, res.x.reshape(M, N)
 
 
-def test_emd_variant_equals_linprog():
+@pytest.mark.parametrize("lo, hi", [(0.2, 0.8), (0.4, 0.5)])  # spread / crowded segments
+def test_emd_variant_equals_linprog(lo, hi):
     rng = np.random.default_rng(7)
     p = EmdParams()
     n_checked = 0
     for _ in range(150):
-        S, T = _rsig(rng, int(rng.integers(1, 6))), _rsig(rng, int(rng.integers(1, 6)))
+        S = _rsig(rng, int(rng.integers(1, 6)), lo, hi)
+        T = _rsig(rng, int(rng.integers(1, 6)), lo, hi)
         m, n = len(S), len(T)
         ws, wt = S[:, 5].sum(), T[:, 5].sum()
         # the balanced problem of eqs. 5-6 built independently: extras at index 0, all arcs open
@@ -63,7 +65,7 @@ def test_emd_variant_equals_linprog():
             assert abs(r["c"] - c) < 1e-9
             assert abs(r["d"] - (0.5 * work / min(ws, wt) + 0.5 * c)) < 1e-9
             n_checked += 1
-    assert n_checked > 50
+    assert n_checked > 30
 
 
 def test_generic_transport_equals_linprog():

@@ -52,7 +52,6 @@ def test_cropped_forearm_cut_by_border_is_the_arm():
                    arm_len=3.0)
     res = extract_signature(d)
     assert res.segments[res.arm].on_border
-    b = res.boundary
     ang = res.wrist_phi * 2 * np.pi - np.pi  # wrist direction points down (+y)
     assert np.sin(ang) > 0.9
     assert len(res.signature[res.signature[:, PERS] > 0.5]) == 2

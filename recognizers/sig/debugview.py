@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .signature import PERS, PHI_A, PHI_B, PHI_M, RHO_M, W, Z, SigResult
+from .signature import PERS, PHI_A, PHI_B, PHI_M, RHO_M, SigResult, W, Z
 
 __all__ = ["draw_sig"]
 

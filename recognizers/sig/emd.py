@@ -181,6 +181,134 @@ def _transport_ws(a, b, c, allowed, ws):
 
 
 @numba.njit(cache=True)
+def _uf_find(parent, x):
+    while parent[x] != x:
+        parent[x] = parent[parent[x]]
+        x = parent[x]
+    return x
+
+
+@numba.njit(cache=True)
+def _solve_components(a, b, c, allowed, delta, wsp):
+    """The optimal plan of the extras problem, one connected component of open real arcs at a time.
+
+    With the extras, the work is Δ(w_S + w_T) - Σ_real (Δ - d_ij) f_ij subject only to the real
+    row/column sums staying <= w_i / w_j (the extras take the rest, and f_00 = the real flow).
+    So components of the graph of open real arcs are independent; a component with one segment
+    on either side is a fractional knapsack (fill the cheapest arcs first, exact); larger ones go
+    to the general solver on their own (smaller) extras problem.
+    """
+    M = a.shape[0]
+    N = b.shape[0]
+    m = M - 1
+    n = N - 1
+    f = wsp[0][:M, :N]
+    f[:, :] = 0.0
+    parent = np.arange(m + n)
+    for i in range(m):
+        for j in range(n):
+            if allowed[i + 1, j + 1]:
+                ri = _uf_find(parent, i)
+                rj = _uf_find(parent, m + j)
+                if ri != rj:
+                    parent[rj] = ri
+    rows = a[1:].copy()
+    cols = b[1:].copy()
+    root = np.empty(m + n, np.int64)
+    for k in range(m + n):
+        root[k] = _uf_find(parent, k)
+    done = np.zeros(m + n, np.bool_)
+    for k in range(m + n):
+        r = root[k]
+        if done[r]:
+            continue
+        done[r] = True
+        ns = 0
+        nt = 0
+        for i in range(m):
+            if root[i] == r:
+                ns += 1
+        for j in range(n):
+            if root[m + j] == r:
+                nt += 1
+        if ns == 0 or nt == 0:
+            continue
+        if ns == 1 or nt == 1:
+            # arcs of the component by increasing cost (stable: by index)
+            na = 0
+            ai = np.empty(ns * nt, np.int64)
+            aj = np.empty(ns * nt, np.int64)
+            ac = np.empty(ns * nt)
+            for i in range(m):
+                if root[i] != r:
+                    continue
+                for j in range(n):
+                    if root[m + j] == r and allowed[i + 1, j + 1]:
+                        ai[na] = i
+                        aj[na] = j
+                        ac[na] = c[i + 1, j + 1]
+                        na += 1
+            order = np.argsort(ac[:na], kind="mergesort")
+            for q in range(na):
+                i = ai[order[q]]
+                j = aj[order[q]]
+                x = min(rows[i], cols[j])
+                if x > 0.0:
+                    f[i + 1, j + 1] += x
+                    rows[i] -= x
+                    cols[j] -= x
+        else:
+            si = np.empty(ns, np.int64)
+            tj = np.empty(nt, np.int64)
+            p = 0
+            for i in range(m):
+                if root[i] == r:
+                    si[p] = i
+                    p += 1
+            p = 0
+            for j in range(n):
+                if root[m + j] == r:
+                    tj[p] = j
+                    p += 1
+            sa = np.empty(ns + 1)
+            sb = np.empty(nt + 1)
+            sc = np.full((ns + 1, nt + 1), delta)
+            sal = np.ones((ns + 1, nt + 1), np.bool_)
+            wsum = 0.0
+            tsum = 0.0
+            for u in range(ns):
+                sa[u + 1] = a[si[u] + 1]
+                wsum += sa[u + 1]
+            for v in range(nt):
+                sb[v + 1] = b[tj[v] + 1]
+                tsum += sb[v + 1]
+            sa[0] = tsum
+            sb[0] = wsum
+            for u in range(ns):
+                for v in range(nt):
+                    sc[u + 1, v + 1] = c[si[u] + 1, tj[v] + 1]
+                    sal[u + 1, v + 1] = allowed[si[u] + 1, tj[v] + 1]
+            sf = _transport_ws(sa, sb, sc, sal, _workspace(max(ns, nt) + 1))
+            for u in range(ns):
+                for v in range(nt):
+                    x = sf[u + 1, v + 1]
+                    if x > 0.0:
+                        f[si[u] + 1, tj[v] + 1] = x
+                        rows[si[u]] -= x
+                        cols[tj[v]] -= x
+    real = 0.0
+    for i in range(m):
+        f[i + 1, 0] = max(rows[i], 0.0)
+    for j in range(n):
+        f[0, j + 1] = max(cols[j], 0.0)
+    for i in range(m):
+        for j in range(n):
+            real += f[i + 1, j + 1]
+    f[0, 0] = real
+    return f
+
+
+@numba.njit(cache=True)
 def _pair(S, T, delta, alpha, alpha_abd, alpha_z, z_scale, out):
     """out[:] = (EMDx, C, D, work); returns the flow matrix (m+1, n+1)."""
     K = max(S.shape[0], T.shape[0]) + 1
@@ -226,7 +354,7 @@ def _pair_ws(S, T, delta, alpha, alpha_abd, alpha_z, z_scale, out, wsp, abuf, bb
         f = wsp[0][:m + 1, :n + 1]
         f[:, :] = 0.0
         return f
-    f = _transport_ws(a, b, c, allowed, wsp)
+    f = _solve_components(a, b, c, allowed, delta, wsp)
     work = 0.0
     cc = 0.0
     for i in range(m + 1):

@@ -84,7 +84,7 @@ class SignatureIndex:
             return self._all
         return cand
 
-    def query(self, q: np.ndarray, k: int = 5, emd: EmdParams = EmdParams()
+    def query(self, q: np.ndarray, k: int = 5, emd: EmdParams | None = None
               ) -> tuple[np.ndarray, np.ndarray, int]:
         """The k nearest entries of query signature ``q``.
 
@@ -92,6 +92,7 @@ class SignatureIndex:
         -------
         (indices (k,), distances (k,), number of EMDs computed)
         """
+        emd = emd or EmdParams()
         cand = self.candidates(q, k)
         d = batch_distances(q, self.data, self.offsets, cand, emd)
         kk = min(k, d.size)

@@ -36,14 +36,14 @@ def _find(parent, x):
 def _sweep(rho, order, tau_size, tau_pi, tau_value):
     n = rho.shape[0]
     rank = np.empty(n, np.int64)  # position in the sweep: smaller = older / higher
-    for l in range(n):
-        rank[order[l]] = l
+    for pos in range(n):
+        rank[order[pos]] = pos
     m = np.full(n, -1, np.int64)
     size = np.zeros(n, np.int64)  # pixels per label (indexed by the label = peak index)
     parent = np.arange(n)  # topological components (root = their oldest peak)
     pers = np.full(n, np.nan)
-    for l in range(n):
-        s = order[l]
+    for pos in range(n):
+        s = order[pos]
         a = m[(s - 1) % n]
         b = m[(s + 1) % n]
         if n == 1:

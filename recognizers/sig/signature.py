@@ -110,7 +110,7 @@ def _border_runs(b: Boundary) -> list[np.ndarray]:
     idx = (np.arange(n) + start) % n
     o = ob[idx]
     edges = np.flatnonzero(np.diff(np.concatenate([[0], o.astype(np.int8), [0]])))
-    return [idx[a:e] for a, e in zip(edges[::2], edges[1::2])]
+    return [idx[a:e] for a, e in zip(edges[::2], edges[1::2], strict=True)]
 
 
 def _flatten_border_runs(b: Boundary, runs: list[np.ndarray]) -> np.ndarray:
