@@ -205,11 +205,15 @@ def sync_streams(cam: CameraStream, glove: GloveStream, params: SyncParams = Syn
         gestures["start"] = {"camera": c1, "glove": g1}
         levels["start"] = lv
     except NoGestureError as e:
-        if offset_ms is None:
-            raise
-        warnings.append(f"opening gesture not found ({e}); using --offset-ms {offset_ms:g}")
-    if "start" in gestures and p.end_window_s > 0:
-        e0 = max(t_c[-1] - p.end_window_s * 1e9, gestures["start"]["camera"].end + 1e9)
+        start_error = e
+        if offset_ms is not None:
+            warnings.append(f"opening gesture not found ({e}); using --offset-ms {offset_ms:g}")
+    else:
+        start_error = None
+    if p.end_window_s > 0:
+        e0 = t_c[-1] - p.end_window_s * 1e9
+        if "start" in gestures:
+            e0 = max(e0, gestures["start"]["camera"].end + 1e9)
         if e0 < t_c[-1] - 2e9:
             hint_end = "the offset comes from the opening gesture alone"
             try:
@@ -217,7 +221,14 @@ def sync_streams(cam: CameraStream, glove: GloveStream, params: SyncParams = Syn
                 gestures["end"] = {"camera": c2, "glove": g2}
                 levels["end"] = lv2
             except NoGestureError as e:
+                if start_error is not None and offset_ms is None:
+                    raise NoGestureError(f"{start_error} (and no closing gesture either: {e})",
+                                         start_error.stream) from None
                 warnings.append(f"no closing gesture: {e}")
+    if start_error is not None and offset_ms is None:
+        if "end" not in gestures:
+            raise start_error
+        warnings.append(f"opening gesture not found, offset from the closing gesture alone: {start_error}")
 
     cam_open = np.full(len(t_c), np.nan)
     if levels:
@@ -255,8 +266,8 @@ def sync_streams(cam: CameraStream, glove: GloveStream, params: SyncParams = Syn
         if mdrift is not None and abs(drift - mdrift) > 100:
             warnings.append(f"drift from the gestures ({drift:.0f} ppm) and from the {msource} "
                             f"({mdrift:.0f} ppm) disagree")
-    elif "start" in peaks:
-        warnings.append(f"offset from the opening gesture only; drift {drift:.1f} ppm from {drift_source}")
+    elif peaks:
+        warnings.append(f"offset from one gesture only; drift {drift:.1f} ppm from {drift_source}")
 
     if offset_ms is not None:
         ref = gestures["start"]["camera"].centre if "start" in gestures else origin
@@ -266,7 +277,8 @@ def sync_streams(cam: CameraStream, glove: GloveStream, params: SyncParams = Syn
         override = {"offset_ms": offset_ms}
         clock = ClockModel(offset_ms * 1e6, drift if "end" in peaks else (mdrift or 0.0), ref)
     else:
-        clock = ClockModel(peaks["start"].offset_ns, drift, gestures["start"]["camera"].centre)
+        key0 = "start" if "start" in peaks else "end"
+        clock = ClockModel(peaks[key0].offset_ns, drift, gestures[key0]["camera"].centre)
 
     # consistency: each edge fitted on its own, against the clock model
     edges = []

@@ -93,7 +93,7 @@ def test_without_closing_gesture_drift_from_clock_mapping():
     assert r.drift_source.startswith("clock mapping")
     assert abs(r.clock.drift_ppm - (-150.0)) < 40
     assert abs(_err_ms(r, truth)) < TOL_MS
-    assert any("no closing gesture" in w for w in r.warnings)
+    assert any("no closing gesture" in w for w in r.warnings) and any("one gesture only" in w for w in r.warnings)
     # no receive times and no driver mapping: drift assumed 0, and said so
     glove.recv_ns = None
     r0 = sync_streams(cam, glove)
@@ -109,7 +109,10 @@ def test_offset_override_and_window(motion):
     from sync.streams import SyncParams
 
     with pytest.raises(NoGestureError, match="between 6.0 and 9.0 s"):
-        sync_streams(cam, glove, SyncParams(window_s=(6.0, 9.0)))
+        sync_streams(cam, glove, SyncParams(window_s=(6.0, 9.0), end_window_s=0))
+    # ... but with the closing gesture in view, sync falls back on it and says so
+    r2 = sync_streams(cam, glove, SyncParams(window_s=(6.0, 9.0)))
+    assert set(r2.gestures) == {"end"} and any("closing gesture alone" in w for w in r2.warnings)
 
 
 def test_two_gestures_in_a_row_are_ambiguous():

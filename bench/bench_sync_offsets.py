@@ -1,0 +1,128 @@
+"""Sync accuracy on simulated sessions with injected glove clock offsets and drifts.
+
+Each session: ``session_motion`` (init gesture, poses, wrist sweep, random motion, closing gesture;
+every fifth one without the closing gesture, so its drift comes from the clock mapping), a
+simulated camera (30 fps, 320x240 renders, stamp jitter, 3 dropped frames) and a simulated glove
+(90 Hz, offset in -250..+250 ms, drift in -200..+200 ppm, stamp jitter, 1 % dropped samples, one
+0.2-0.5 s outage, angle noise).  Reports the fitted-offset error against the truth at the
+reference instant and the worst mapping error over the session, and the fingertip error caused by
+sync alone: the hand model at the true instant vs at the instant the fitted clock maps each frame
+to (glove noise and resampling excluded), plus the total error of the aligned glove angles.
+
+    .venv/bin/python bench/bench_sync_offsets.py [--quick] [--sessions N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import write_result  # noqa: E402
+
+from capture.sim_motion import session_motion  # noqa: E402
+from dbtools.aligned import EXCLUDE_FLAGS, angles_of  # noqa: E402
+from dbtools.fk import forward_kinematics  # noqa: E402
+from dbtools.handmodel import N_POSE, N_WRIST, TIP_POINTS  # noqa: E402
+from sync.align import aligned_table  # noqa: E402
+from sync.pipeline import sync_streams  # noqa: E402
+from sync.simulate import SimCamera, SimGlove, motion_angles, simulate_streams  # noqa: E402
+
+
+def _tips(angles: np.ndarray) -> np.ndarray:
+    p = np.zeros((len(angles), N_POSE))
+    p[:, N_WRIST:] = angles
+    return forward_kinematics(p)[:, list(TIP_POINTS)]
+
+
+def run_one(i: int, rng: np.random.Generator, cam_cfg: SimCamera, duration: float) -> dict:
+    closing = i % 5 != 4
+    motion = session_motion(duration, seed=100 + i, closing_init=closing)
+    g = SimGlove(offset_ms=float(rng.uniform(-250, 250)), drift_ppm=float(rng.uniform(-200, 200)),
+                 stamp_jitter_ms=float(rng.uniform(0.2, 1.0)), drop_prob=0.01,
+                 gaps=((float(rng.uniform(6, duration - 6)), float(rng.uniform(0.2, 0.5))),))
+    cam, glove, truth = simulate_streams(motion, g, cam_cfg, seed=1000 + i)
+    t0 = time.perf_counter()
+    r = sync_streams(cam, glove)
+    el = time.perf_counter() - t0
+    table = aligned_table(cam, glove, r)
+    ft = cam.t_ns.astype(np.float64)
+    err_ref = (r.clock.offset_at(r.clock.ref_ns) - truth.clock.offset_at(r.clock.ref_ns)) / 1e6
+    map_err = (r.clock.glove_time(ft) - truth.clock.glove_time(ft)) / 1e6  # ms, per frame
+    # sync alone: the motion at the true instant vs at the instant the fitted clock points to
+    true_rel = truth.frame_true_ns - truth.t0_ns
+    a_true, _ = motion_angles(motion, true_rel)
+    a_fit, _ = motion_angles(motion, true_rel + map_err * 1e6)
+    good = (table["flags"].to_numpy() & EXCLUDE_FLAGS) == 0
+    tips_true = _tips(a_true)
+    sync_tip = np.linalg.norm(_tips(a_fit) - tips_true, axis=-1).mean(axis=1)
+    total_tip = np.linalg.norm(_tips(angles_of(table)) - tips_true, axis=-1).mean(axis=1)
+    return {"session": i, "closing": closing, "offset_ms": g.offset_ms, "drift_ppm": g.drift_ppm,
+            "fit_offset_ms": r.clock.offset_ns / 1e6, "fit_drift_ppm": r.clock.drift_ppm,
+            "drift_source": r.drift_source, "offset_error_ms": err_ref,
+            "max_mapping_error_ms": float(np.max(np.abs(map_err))),
+            "confidence": r.confidence, "low_confidence": r.low_confidence, "residual_ms": r.residual_ms,
+            "sync_tip_error_mm": float(sync_tip[good].mean()),
+            "sync_tip_error_p95_mm": float(np.percentile(sync_tip[good], 95)),
+            "total_tip_error_mm": float(total_tip[good].mean()),
+            "frame_period_ms": r.frame_period_ns / 1e6, "renders": truth.render_count[0],
+            "frames": int(len(cam.t_ns)), "sync_seconds": el}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="4 short sessions at 160x120")
+    ap.add_argument("--sessions", type=int, default=None)
+    args = ap.parse_args()
+    n = args.sessions or (4 if args.quick else 20)
+    cam_cfg = SimCamera(width=160, height=120) if args.quick else SimCamera(width=320, height=240)
+    duration = 16.0 if args.quick else 22.0
+    rng = np.random.default_rng(2024)
+    rows = []
+    t0 = time.perf_counter()
+    for i in range(n):
+        row = run_one(i, rng, cam_cfg, duration)
+        rows.append(row)
+        print(f"session {i:2d}: offset {row['offset_ms']:+8.2f} ms drift {row['drift_ppm']:+7.1f} ppm -> "
+              f"error {row['offset_error_ms']:+6.2f} ms (max over session {row['max_mapping_error_ms']:.2f} ms), "
+              f"drift {row['fit_drift_ppm']:+7.1f} [{row['drift_source'][:16]}], conf {row['confidence']:.2f}, "
+              f"sync tip err {row['sync_tip_error_mm']:.2f} mm", flush=True)
+    err = np.abs([r["offset_error_ms"] for r in rows])
+    mx = np.array([r["max_mapping_error_ms"] for r in rows])
+    period = float(np.median([r["frame_period_ms"] for r in rows]))
+    summary = {
+        "sessions": n, "camera": f"{cam_cfg.width}x{cam_cfg.height} @ {cam_cfg.fps:g} fps",
+        "duration_s": duration,
+        "offset_abs_error_ms": {"median": float(np.median(err)), "p95": float(np.percentile(err, 95)),
+                                "max": float(err.max())},
+        "fraction_within_2ms": float(np.mean(err <= 2.0)),
+        "any_over_one_frame": bool(np.any(err > period)),
+        "max_mapping_error_ms": {"median": float(np.median(mx)), "max": float(mx.max())},
+        "fraction_mapping_within_2ms": float(np.mean(mx <= 2.0)),
+        "sync_tip_error_mm_mean": float(np.mean([r["sync_tip_error_mm"] for r in rows])),
+        "total_tip_error_mm_mean": float(np.mean([r["total_tip_error_mm"] for r in rows])),
+        "low_confidence_sessions": int(sum(r["low_confidence"] for r in rows)),
+        "wall_seconds": time.perf_counter() - t0,
+        "goal_met": bool(np.mean(err <= 2.0) >= 0.95 and not np.any(err > period)),
+        "rows": rows,
+    }
+    print(f"\n{n} sessions ({summary['camera']}): |offset error| median {summary['offset_abs_error_ms']['median']:.2f} ms, "
+          f"p95 {summary['offset_abs_error_ms']['p95']:.2f} ms, max {summary['offset_abs_error_ms']['max']:.2f} ms; "
+          f"{summary['fraction_within_2ms']:.0%} within 2 ms; any over one frame ({period:.1f} ms): "
+          f"{summary['any_over_one_frame']}")
+    print(f"worst mapping error over each session: median {summary['max_mapping_error_ms']['median']:.2f} ms, "
+          f"max {summary['max_mapping_error_ms']['max']:.2f} ms ({summary['fraction_mapping_within_2ms']:.0%} within 2 ms)")
+    print(f"fingertip error from sync alone: {summary['sync_tip_error_mm_mean']:.3f} mm mean; aligned glove vs truth "
+          f"(incl. glove noise, resampling): {summary['total_tip_error_mm_mean']:.2f} mm; low-confidence: "
+          f"{summary['low_confidence_sessions']}; goal met: {summary['goal_met']}")
+    path = write_result("sync_offsets" + ("_quick" if args.quick else ""), summary)
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
