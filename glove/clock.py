@@ -130,8 +130,15 @@ class ClockMapper:
         self._line = (d0, float(m[k]), float(rates[k]))
 
     def map(self, device_ns: int) -> int:
-        """Map a device time without updating the estimate (requires one ``update`` first)."""
+        """Map an (unwrapped) device time with the current estimate, without updating it.
+
+        Used to re-map samples held back for a moment: later arrivals have tightened the bound.
+        """
         if self._offset is None:
             raise ValueError("no clock estimate yet")
-        d = int(device_ns) + self._wraps * (self.wrap_ns or 0)
-        return int(round(d + self._offset))
+        d = int(device_ns)
+        off = self._offset
+        if self._line is not None:
+            d0, o0, r = self._line
+            off = min(off, o0 + r * (d - d0))
+        return int(round(d + off))

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import errno
 import time
+from collections import deque
 
 from dbtools.errors import DeviceError
 
@@ -91,6 +92,8 @@ class CyberGlove:
     reconnect : reconnect after a failure (False: report and stop).
     backoff_s : (first, maximum) delay between reconnection attempts; doubles each time.
     rate_error_ppm : drift bound of the clock mapping.
+    hold_s : samples with a device time stamp are handed out this much after their arrival, mapped
+        with the estimate of that moment (later arrivals can only tighten it); 0 = at once.
     """
 
     def __init__(
@@ -109,6 +112,7 @@ class CyberGlove:
         reconnect: bool = True,
         backoff_s: tuple[float, float] = (0.02, 1.0),
         rate_error_ppm: float = 200.0,
+        hold_s: float = 0.25,
     ) -> None:
         if protocol not in ("8bit", "16bit"):
             raise ValueError(f"protocol must be '8bit' or '16bit', got {protocol!r}")
@@ -138,6 +142,10 @@ class CyberGlove:
         self._poll_sent: int | None = None
         self._failed = False
         self._pending: list[GloveSample | GloveEvent] = []
+        self._held: deque[tuple[GloveSample, int]] = deque()
+        self._ready: list[GloveSample] = []
+        self._last_out_ns: int | None = None
+        self.hold_ns = int(hold_s * 1e9)
         self._fresh = True
         self._silent_since: int | None = None
         self._dev_unwrapped = 0
@@ -280,6 +288,7 @@ class CyberGlove:
         if kind == "disconnected" and self._last_time_ns is not None and self.mode == "stream":
             # samples the glove made after the last one we got, up to now, died in the link
             lost = max(0, int((now - self._last_time_ns) // self.period_ns))
+        self._ready.extend(self._release(None))
         partial = self._parser.reset() if self._parser else 0
         try:
             self._ser.close()
@@ -345,6 +354,17 @@ class CyberGlove:
     # --- reading ------------------------------------------------------------------------------------
     def poll(self, timeout_s: float = 0.05) -> list[GloveSample | GloveEvent]:
         """Read what has arrived (waiting up to ``timeout_s`` for the first byte)."""
+        items = self._poll(timeout_s)
+        flushed, self._ready = self._ready, []
+        released = self._release(time.monotonic_ns()) if self._clock is not None else []
+        return flushed + released + items
+
+    def drain(self) -> list[GloveSample]:
+        """Every sample still held back (call before ``close``; the daemon does)."""
+        flushed, self._ready = self._ready, []
+        return flushed + (self._release(None) if self._clock is not None else [])
+
+    def _poll(self, timeout_s: float) -> list[GloveSample | GloveEvent]:
         import serial
 
         if self._ser is None:
@@ -424,6 +444,7 @@ class CyberGlove:
                 step = (dev - self._last_dev) % wrap
                 if self._fresh and (step == 0 or step > min(wrap // 2, 60_000_000_000)):
                     self._last_dev = None  # the glove rebooted: a new device clock
+                    self._ready.extend(self._release(None))
                     self._clock.reset()
                     return self._handle(item)
                 if step == 0 or step > min(wrap // 2, 60_000_000_000):
@@ -457,17 +478,32 @@ class CyberGlove:
         else:
             t = item.host_ns - self._clock.known_latency_ns
         self._last_time_ns = t
-        out.append(
-            GloveSample(
-                item.host_ns,
-                t,
-                dev,
-                self.seq,
-                item.raw,
-                self.fmt.raw_max,
-                item.status,
-                self.connections,
-            )
+        s = GloveSample(
+            item.host_ns,
+            t,
+            dev,
+            self.seq,
+            item.raw,
+            self.fmt.raw_max,
+            item.status,
+            self.connections,
         )
         self.seq += 1
+        if dev is not None:  # held back briefly, then re-mapped with the tighter later estimate
+            self._held.append((s, self._dev_unwrapped))
+        else:
+            out.append(s)
+        return out
+
+    def _release(self, now: int | None) -> list[GloveSample]:
+        """Samples held for ``hold_s`` (all of them if ``now`` is None), with their final times."""
+        out = []
+        lat = self._clock.known_latency_ns if self._clock else 0
+        while self._held and (now is None or self._held[0][0].host_ns <= now - self.hold_ns):
+            s, d = self._held.popleft()
+            t = min(self._clock.map(d), s.host_ns - lat, s.time_ns)
+            if self._last_out_ns is not None and t <= self._last_out_ns:
+                t = self._last_out_ns + 1000  # keep the mapped times strictly increasing
+            s.time_ns = self._last_out_ns = t
+            out.append(s)
         return out

@@ -76,6 +76,8 @@ class GloveDaemon:
                 for item in self.driver.poll(self.poll_timeout_s):
                     self._emit(item)
         finally:
+            for item in getattr(self.driver, "drain", list)():
+                self._emit(item)
             self.driver.close()
             self.stats.stopped_ns = time.monotonic_ns()
             self._emit(

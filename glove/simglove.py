@@ -61,6 +61,9 @@ class SimGlove:
     def poll(self, timeout_s: float = 0.05):
         return self.driver.poll(timeout_s)
 
+    def drain(self):
+        return self.driver.drain() if self.driver is not None else []
+
     def close(self) -> None:
         if self.driver is not None:
             self.driver.close()

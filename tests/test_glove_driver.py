@@ -31,6 +31,7 @@ def _collect(g, seconds, until=None):
             (samples if isinstance(it, GloveSample) else events).append(it)
         if until and until(samples, events):
             break
+    samples += g.drain()
     return samples, events
 
 

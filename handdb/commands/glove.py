@@ -79,12 +79,14 @@ def _faults(args):
 
 
 def _motion_source(duration_s: float, seed: int):
+    """The simulated hand's motion, repeated every 60 s at most (built once, quickly)."""
     from capture.sim_motion import session_motion
 
-    motion = session_motion(duration_s=max(duration_s, 5.0), seed=seed)
+    motion = session_motion(duration_s=min(max(duration_s, 5.0), 60.0), seed=seed)
+    period = int(motion.t_ns[-1]) + 1
 
     def source(t_ns: int):
-        return motion.at(int(t_ns))[0][6:]
+        return motion.at(int(t_ns) % period)[0][6:]
 
     return source
 
@@ -145,15 +147,24 @@ def register(sub) -> None:
 
 
 class _Stopper:
-    """SIGINT/SIGTERM -> callback (restored on exit)."""
+    """SIGINT/SIGTERM -> ``stopped`` flag and callback (handlers restored on exit)."""
 
-    def __init__(self, callback) -> None:
+    def __init__(self, callback=None) -> None:
         self.callback = callback
+        self.stopped = False
+
+    def _on_signal(self, *_: object) -> None:
+        self.stopped = True
+        if self.callback is not None:
+            self.callback()
+
+    def connect(self, callback) -> None:
+        self.callback = callback
+        if self.stopped:
+            callback()
 
     def __enter__(self):
-        self._old = {
-            s: signal.signal(s, lambda *_: self.callback()) for s in (signal.SIGINT, signal.SIGTERM)
-        }
+        self._old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         return self
 
     def __exit__(self, *exc) -> None:
@@ -174,8 +185,7 @@ def run_emulate(args) -> int:
         faults=_faults(args),
         usb16=args.protocol == "16bit",
     )
-    done = {"stop": False}
-    with emu, _Stopper(lambda: done.update(stop=True)):
+    with emu, _Stopper() as stopper:
         print(emu.path, flush=True)
         print(
             f"emulating a {args.sensors}-sensor CyberGlove {'III' if args.protocol == '16bit' else 'II'} "
@@ -184,7 +194,7 @@ def run_emulate(args) -> int:
             flush=True,
         )
         end = None if args.duration is None else time.monotonic() + args.duration
-        while not done["stop"] and (end is None or time.monotonic() < end):
+        while not stopper.stopped and (end is None or time.monotonic() < end):
             time.sleep(0.05)
     if args.truth:
         emu.truth.save(args.truth)
@@ -294,6 +304,11 @@ class McapGloveSink:
 
 
 def run_record(args) -> int:
+    with _Stopper() as stopper:  # from the start: a signal during set-up still finishes cleanly
+        return _record(args, stopper)
+
+
+def _record(args, stopper: _Stopper) -> int:
     from capture.mcap_writer import McapDeviceWriter
     from glove.daemon import GloveDaemon
 
@@ -320,8 +335,8 @@ def run_record(args) -> int:
         for ev in events:
             sink(ev)
         daemon = GloveDaemon(glove, sink)
-        with _Stopper(daemon.stop):
-            stats = daemon.run(args.duration, opened=True)
+        stopper.connect(daemon.stop)
+        stats = daemon.run(args.duration, opened=True)
         if sink.cal is not None:
             writer.attach("calibration.json", sink.cal.to_json().encode(), "application/json")
         emu = getattr(glove, "emulator", None)
