@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from dbtools.aligned import (ANGLE_COLUMNS, FLAG_CAMERA_GAP, FLAG_INIT_MOTION, POSITION_COLUMNS, validate)
+from dbtools.aligned import (
+    ANGLE_COLUMNS,
+    FLAG_CAMERA_GAP,
+    FLAG_INIT_MOTION,
+    POSITION_COLUMNS,
+    validate,
+)
 from dbtools.fk import forward_kinematics
 from dbtools.handmodel import N_POSE, N_WRIST
 

@@ -99,7 +99,7 @@ def _runs(state: np.ndarray) -> list[tuple[int, int, int]]:
     cut = np.flatnonzero(np.diff(state)) + 1
     starts = np.r_[0, cut]
     ends = np.r_[cut - 1, len(state) - 1]
-    return [(int(state[a]), int(a), int(b)) for a, b in zip(starts, ends)]
+    return [(int(state[a]), int(a), int(b)) for a, b in zip(starts, ends, strict=True)]
 
 
 def _crossing(t: np.ndarray, s: np.ndarray, i0: int, i1: int, level: float, rising: bool) -> float:

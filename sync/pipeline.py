@@ -12,9 +12,8 @@ import numpy as np
 
 from .clockfit import ClockModel, PeakInfo, fit_offset
 from .events import Gesture, NoGestureError, describe_window, detect_gesture
-from .openness import glove_openness, normalise
+from .openness import camera_openness, glove_openness, normalise
 from .streams import CameraStream, GloveStream, SyncParams
-from .openness import camera_openness
 
 __all__ = ["SyncResult", "sync_streams", "mapping_drift_ppm", "SYNC_VERSION"]
 
@@ -63,7 +62,7 @@ def mapping_drift_ppm(stamp_ns: np.ndarray, recv_ns: np.ndarray, n_bins: int = 2
     d = np.asarray(recv_ns, np.float64) - g
     edges = np.linspace(g[0], g[-1], n_bins + 1)
     xs, ys = [], []
-    for a, b in zip(edges[:-1], edges[1:]):
+    for a, b in zip(edges[:-1], edges[1:], strict=True):
         sel = (g >= a) & (g <= b)
         if sel.sum() >= 3:
             k = np.argmin(d[sel])
@@ -158,7 +157,7 @@ def _find_pair(cam: CameraStream, sig: _CameraSignal, t_g: np.ndarray, go: np.nd
     return g, c, levels
 
 
-def sync_streams(cam: CameraStream, glove: GloveStream, params: SyncParams = SyncParams(),
+def sync_streams(cam: CameraStream, glove: GloveStream, params: SyncParams | None = None,
                  offset_ms: float | None = None) -> SyncResult:
     """Fit the glove clock to the camera clock (see the module docs of ``sync``).
 
@@ -167,7 +166,7 @@ def sync_streams(cam: CameraStream, glove: GloveStream, params: SyncParams = Syn
     """
     from dbtools.errors import DataError
 
-    p = params
+    p = params or SyncParams()
     t_c = cam.t_ns.astype(np.float64)
     t_g = glove.t_ns.astype(np.float64)
     if len(t_c) < 10 or len(t_g) < 10:

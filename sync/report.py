@@ -122,7 +122,7 @@ def plot_sync(path: str | os.PathLike, result: SyncResult, t_cam: np.ndarray, t_
                 ax.legend(fontsize=8, loc="upper right")
     conf = "n/a" if result.confidence is None else f"{result.confidence:.2f}"
     fig.suptitle(f"offset {result.clock.offset_ns / 1e6:.2f} ms, drift {result.clock.drift_ppm:.1f} ppm "
-                 f"({result.drift_source}), confidence {conf}"
+                 f"\n({result.drift_source}), confidence {conf}"
                  + ("  LOW CONFIDENCE" if result.low_confidence else ""), fontsize=10)
     fig.tight_layout()
     path = Path(path)

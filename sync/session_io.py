@@ -79,11 +79,12 @@ def _glove(reader) -> GloveStream:
                        np.asarray(recv, np.int64)[keep])
 
 
-def load_session_streams(session: str | os.PathLike, params: SyncParams = SyncParams()
+def load_session_streams(session: str | os.PathLike, params: SyncParams | None = None
                          ) -> tuple[CameraStream, GloveStream, object]:
     """(camera, glove, reader) of a session, camera openness computed within the search windows."""
     from capture.session import SessionReader
 
+    params = params or SyncParams()
     reader = SessionReader(session)
     info = reader.frame_times()
     if not info:
@@ -125,9 +126,10 @@ def write_outputs(folder: str | os.PathLike, cam: CameraStream, glove: GloveStre
     return summary
 
 
-def sync_session(session: str | os.PathLike, params: SyncParams = SyncParams(), offset_ms: float | None = None
+def sync_session(session: str | os.PathLike, params: SyncParams | None = None, offset_ms: float | None = None
                  ) -> dict:
     """Sync a session folder in place (see the module docs); returns the sync.json content."""
+    params = params or SyncParams()
     cam, glove, reader = load_session_streams(session, params)
     result = sync_streams(cam, glove, params, offset_ms=offset_ms)
     extra = {"session": str(Path(session).resolve()), "glove_samples": int(len(glove.t_ns))}
@@ -135,8 +137,8 @@ def sync_session(session: str | os.PathLike, params: SyncParams = SyncParams(), 
 
 
 def params_with(window: tuple[float, float] | None = None, end_window_s: float | None = None,
-                base: SyncParams = SyncParams()) -> SyncParams:
-    p = base
+                base: SyncParams | None = None) -> SyncParams:
+    p = base or SyncParams()
     if window is not None:
         p = replace(p, window_s=window)
     if end_window_s is not None:

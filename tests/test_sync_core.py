@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from capture.sim_motion import Keyframe, render_keyframes, session_motion
-from dbtools.aligned import FLAG_CAMERA_GAP, FLAG_GLOVE_GAP, FLAG_INIT_MOTION, FLAG_OUTSIDE_GLOVE, angles_of
+from dbtools.aligned import (
+    FLAG_CAMERA_GAP,
+    FLAG_GLOVE_GAP,
+    FLAG_INIT_MOTION,
+    FLAG_OUTSIDE_GLOVE,
+    angles_of,
+)
 from dbtools.refposes import reference_angles
 from sync.align import aligned_table
 from sync.clockfit import ClockModel
@@ -174,3 +180,13 @@ def test_aligned_table_flags(motion):
     init = table["label"].to_numpy()
     assert {"init_fist1", "init_open", "init_fist2", "end_open"} <= set(init)
     assert np.all((flags[np.isin(init, ["init_open", "end_open"])] & FLAG_INIT_MOTION) > 0)
+
+
+def test_cli_sync_on_a_folder_that_is_not_a_session(tmp_path, capsys):
+    from handdb.cli import main
+
+    assert main(["sync", str(tmp_path)]) == 3
+    assert "not a session folder" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["sync", str(tmp_path), "--window", "5:2"])
+    assert e.value.code == 2 and "END must be after START" in capsys.readouterr().err

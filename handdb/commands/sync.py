@@ -2,18 +2,17 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
-
-from dbtools.errors import UserError
 
 
 def _window(text: str) -> tuple[float, float]:
     try:
         a, b = (float(x) for x in text.split(":"))
     except ValueError:
-        raise UserError(f"--window must be START:END in seconds (e.g. 0:12), got {text!r}") from None
+        raise argparse.ArgumentTypeError(f"--window must be START:END in seconds (e.g. 0:12), got {text!r}") from None
     if not b > a:
-        raise UserError(f"--window END must be after START, got {text!r}")
+        raise argparse.ArgumentTypeError(f"--window END must be after START, got {text!r}")
     return a, b
 
 
