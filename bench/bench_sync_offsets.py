@@ -42,9 +42,13 @@ def _tips(angles: np.ndarray) -> np.ndarray:
 def run_one(i: int, rng: np.random.Generator, cam_cfg: SimCamera, duration: float) -> dict:
     closing = i % 5 != 4
     motion = session_motion(duration, seed=100 + i, closing_init=closing)
-    g = SimGlove(offset_ms=float(rng.uniform(-250, 250)), drift_ppm=float(rng.uniform(-200, 200)),
-                 stamp_jitter_ms=float(rng.uniform(0.2, 1.0)), drop_prob=0.01,
-                 gaps=((float(rng.uniform(6, duration - 6)), float(rng.uniform(0.2, 0.5))),))
+    g = SimGlove(
+        offset_ms=float(rng.uniform(-250, 250)),
+        drift_ppm=float(rng.uniform(-200, 200)),
+        stamp_jitter_ms=float(rng.uniform(0.2, 1.0)),
+        drop_prob=0.01,
+        gaps=((float(rng.uniform(6, duration - 6)), float(rng.uniform(0.2, 0.5))),),
+    )
     cam, glove, truth = simulate_streams(motion, g, cam_cfg, seed=1000 + i)
     t0 = time.perf_counter()
     r = sync_streams(cam, glove)
@@ -61,16 +65,27 @@ def run_one(i: int, rng: np.random.Generator, cam_cfg: SimCamera, duration: floa
     tips_true = _tips(a_true)
     sync_tip = np.linalg.norm(_tips(a_fit) - tips_true, axis=-1).mean(axis=1)
     total_tip = np.linalg.norm(_tips(angles_of(table)) - tips_true, axis=-1).mean(axis=1)
-    return {"session": i, "closing": closing, "offset_ms": g.offset_ms, "drift_ppm": g.drift_ppm,
-            "fit_offset_ms": r.clock.offset_ns / 1e6, "fit_drift_ppm": r.clock.drift_ppm,
-            "drift_source": r.drift_source, "offset_error_ms": err_ref,
-            "max_mapping_error_ms": float(np.max(np.abs(map_err))),
-            "confidence": r.confidence, "low_confidence": r.low_confidence, "residual_ms": r.residual_ms,
-            "sync_tip_error_mm": float(sync_tip[good].mean()),
-            "sync_tip_error_p95_mm": float(np.percentile(sync_tip[good], 95)),
-            "total_tip_error_mm": float(total_tip[good].mean()),
-            "frame_period_ms": r.frame_period_ns / 1e6, "renders": truth.render_count[0],
-            "frames": int(len(cam.t_ns)), "sync_seconds": el}
+    return {
+        "session": i,
+        "closing": closing,
+        "offset_ms": g.offset_ms,
+        "drift_ppm": g.drift_ppm,
+        "fit_offset_ms": r.clock.offset_ns / 1e6,
+        "fit_drift_ppm": r.clock.drift_ppm,
+        "drift_source": r.drift_source,
+        "offset_error_ms": err_ref,
+        "max_mapping_error_ms": float(np.max(np.abs(map_err))),
+        "confidence": r.confidence,
+        "low_confidence": r.low_confidence,
+        "residual_ms": r.residual_ms,
+        "sync_tip_error_mm": float(sync_tip[good].mean()),
+        "sync_tip_error_p95_mm": float(np.percentile(sync_tip[good], 95)),
+        "total_tip_error_mm": float(total_tip[good].mean()),
+        "frame_period_ms": r.frame_period_ns / 1e6,
+        "renders": truth.render_count[0],
+        "frames": int(len(cam.t_ns)),
+        "sync_seconds": el,
+    }
 
 
 def main() -> int:
@@ -87,18 +102,25 @@ def main() -> int:
     for i in range(n):
         row = run_one(i, rng, cam_cfg, duration)
         rows.append(row)
-        print(f"session {i:2d}: offset {row['offset_ms']:+8.2f} ms drift {row['drift_ppm']:+7.1f} ppm -> "
-              f"error {row['offset_error_ms']:+6.2f} ms (max over session {row['max_mapping_error_ms']:.2f} ms), "
-              f"drift {row['fit_drift_ppm']:+7.1f} [{row['drift_source'][:16]}], conf {row['confidence']:.2f}, "
-              f"sync tip err {row['sync_tip_error_mm']:.2f} mm", flush=True)
+        print(
+            f"session {i:2d}: offset {row['offset_ms']:+8.2f} ms drift {row['drift_ppm']:+7.1f} ppm -> "
+            f"error {row['offset_error_ms']:+6.2f} ms (max over session {row['max_mapping_error_ms']:.2f} ms), "
+            f"drift {row['fit_drift_ppm']:+7.1f} [{row['drift_source'][:16]}], conf {row['confidence']:.2f}, "
+            f"sync tip err {row['sync_tip_error_mm']:.2f} mm",
+            flush=True,
+        )
     err = np.abs([r["offset_error_ms"] for r in rows])
     mx = np.array([r["max_mapping_error_ms"] for r in rows])
     period = float(np.median([r["frame_period_ms"] for r in rows]))
     summary = {
-        "sessions": n, "camera": f"{cam_cfg.width}x{cam_cfg.height} @ {cam_cfg.fps:g} fps",
+        "sessions": n,
+        "camera": f"{cam_cfg.width}x{cam_cfg.height} @ {cam_cfg.fps:g} fps",
         "duration_s": duration,
-        "offset_abs_error_ms": {"median": float(np.median(err)), "p95": float(np.percentile(err, 95)),
-                                "max": float(err.max())},
+        "offset_abs_error_ms": {
+            "median": float(np.median(err)),
+            "p95": float(np.percentile(err, 95)),
+            "max": float(err.max()),
+        },
         "fraction_within_2ms": float(np.mean(err <= 2.0)),
         "any_over_one_frame": bool(np.any(err > period)),
         "max_mapping_error_ms": {"median": float(np.median(mx)), "max": float(mx.max())},
@@ -110,15 +132,21 @@ def main() -> int:
         "goal_met": bool(np.mean(err <= 2.0) >= 0.95 and not np.any(err > period)),
         "rows": rows,
     }
-    print(f"\n{n} sessions ({summary['camera']}): |offset error| median {summary['offset_abs_error_ms']['median']:.2f} ms, "
-          f"p95 {summary['offset_abs_error_ms']['p95']:.2f} ms, max {summary['offset_abs_error_ms']['max']:.2f} ms; "
-          f"{summary['fraction_within_2ms']:.0%} within 2 ms; any over one frame ({period:.1f} ms): "
-          f"{summary['any_over_one_frame']}")
-    print(f"worst mapping error over each session: median {summary['max_mapping_error_ms']['median']:.2f} ms, "
-          f"max {summary['max_mapping_error_ms']['max']:.2f} ms ({summary['fraction_mapping_within_2ms']:.0%} within 2 ms)")
-    print(f"fingertip error from sync alone: {summary['sync_tip_error_mm_mean']:.3f} mm mean; aligned glove vs truth "
-          f"(incl. glove noise, resampling): {summary['total_tip_error_mm_mean']:.2f} mm; low-confidence: "
-          f"{summary['low_confidence_sessions']}; goal met: {summary['goal_met']}")
+    print(
+        f"\n{n} sessions ({summary['camera']}): |offset error| median {summary['offset_abs_error_ms']['median']:.2f} ms, "
+        f"p95 {summary['offset_abs_error_ms']['p95']:.2f} ms, max {summary['offset_abs_error_ms']['max']:.2f} ms; "
+        f"{summary['fraction_within_2ms']:.0%} within 2 ms; any over one frame ({period:.1f} ms): "
+        f"{summary['any_over_one_frame']}"
+    )
+    print(
+        f"worst mapping error over each session: median {summary['max_mapping_error_ms']['median']:.2f} ms, "
+        f"max {summary['max_mapping_error_ms']['max']:.2f} ms ({summary['fraction_mapping_within_2ms']:.0%} within 2 ms)"
+    )
+    print(
+        f"fingertip error from sync alone: {summary['sync_tip_error_mm_mean']:.3f} mm mean; aligned glove vs truth "
+        f"(incl. glove noise, resampling): {summary['total_tip_error_mm_mean']:.2f} mm; low-confidence: "
+        f"{summary['low_confidence_sessions']}; goal met: {summary['goal_met']}"
+    )
     path = write_result("sync_offsets" + ("_quick" if args.quick else ""), summary)
     print(f"wrote {path}")
     return 0
