@@ -152,6 +152,31 @@ class Calibration:
             offset[flex] *= -1
         return cls(gain, offset, flexion_sign=flexion_sign)
 
+    @classmethod
+    def spanning(
+        cls,
+        sensor_angles: np.ndarray,
+        margin: float = 0.02,
+        flexion_sign: int = -1,
+        abduction_sign: int = 1,
+    ) -> Calibration:
+        """A glove whose raw range just covers recorded sensor angles (N, n): to replay real data.
+
+        Each sensor's minimum maps to ``u = margin`` and its maximum to ``1 - margin``; the sensor
+        angles keep the recording's sign convention (``flexion_sign``, ``abduction_sign``).
+        """
+        s = np.asarray(sensor_angles, dtype=np.float64)
+        lo, hi = np.nanmin(s, axis=0), np.nanmax(s, axis=0)
+        span = np.maximum(hi - lo, np.deg2rad(1.0))
+        gain = span / (1.0 - 2.0 * margin)
+        return cls(
+            gain,
+            lo - margin * gain,
+            flexion_sign=flexion_sign,
+            abduction_sign=abduction_sign,
+            info={"source": f"spanning {len(s)} recorded samples"},
+        )
+
     # --- forward ------------------------------------------------------------------------------------
     def sensor_angles(self, u: np.ndarray) -> np.ndarray:
         """(..., n) normalised readings -> (..., n) sensor angles, radians."""

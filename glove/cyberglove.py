@@ -112,7 +112,7 @@ class CyberGlove:
         reconnect: bool = True,
         backoff_s: tuple[float, float] = (0.02, 1.0),
         rate_error_ppm: float = 200.0,
-        hold_s: float = 0.25,
+        hold_s: float = 0.2,
     ) -> None:
         if protocol not in ("8bit", "16bit"):
             raise ValueError(f"protocol must be '8bit' or '16bit', got {protocol!r}")

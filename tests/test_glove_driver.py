@@ -36,56 +36,56 @@ def _collect(g, seconds, until=None):
 
 
 class _Playback:
-    """Pose source playing model poses one per 10 ms."""
+    """Pose source playing model poses at ``rate_hz``."""
 
-    def __init__(self, angles, extras):
-        self.a, self.e = angles, extras
+    def __init__(self, angles, extras, rate_hz=100.0):
+        self.a, self.e, self.rate = angles, extras, rate_hz
 
     def __call__(self, t_ns):
-        k = min(int(t_ns // 10_000_000), len(self.a) - 1)
+        k = min(int(t_ns * self.rate // 1_000_000_000), len(self.a) - 1)
         return self.a[k], self.e[k]
 
 
 @pytest.fixture(scope="module")
-def libras_model(shared_data):
-    s = load_libras(shared_subdir(shared_data, "libras-cyberglove"))
-    return gm.sensor22_to_model(s)
+def libras(shared_data):
+    return load_libras(shared_subdir(shared_data, "libras-cyberglove"))
 
 
 @pytest.mark.parametrize("protocol,n", [("8bit", 22), ("16bit", 22), ("8bit", 18), ("16bit", 18)])
-def test_libras_round_trip_through_pty(libras_model, protocol, n):
-    """LIBRAS angles -> inverse calibration -> emulator -> pty -> driver -> calibration."""
-    a, e = libras_model
-    cal = Calibration.default(22, flexion_sign=1)
-    # keep the poses inside what the glove's sensors can represent (u in 0..1)
-    u = cal.u_from_sensor_angles(cal.sensor_angles_from_model(a, e))
-    ok = np.all((u > 0.0) & (u < 1.0), axis=1)
-    a, e = a[ok][:250], e[ok][:250]
-    caln = cal.with_sensors(n)
-    with GloveEmulator(_Playback(a, e), n_sensors=n, calibration=caln) as emu:
-        g = CyberGlove(str(emu.path), protocol=protocol)
+def test_libras_round_trip_through_pty(libras, protocol, n):
+    """LIBRAS angles -> inverse calibration -> emulator -> pty -> driver -> calibration.
+
+    Every 10th of the 3,100 samples at 200 Hz (the full set at 100 Hz: bench/bench_glove_libras.py).
+    """
+    s_all = libras[::10]
+    a, e = gm.sensor22_to_model(s_all)
+    cal = Calibration.spanning(libras).with_sensors(n)  # the data's own sign convention
+    rate = 200.0
+    with GloveEmulator(_Playback(a, e, rate), n_sensors=n, calibration=cal) as emu:
+        g = CyberGlove(str(emu.path), protocol=protocol, rate_hz=rate)
         g.open()
-        assert g.n_sensors == n
-        samples, events = _collect(g, 1.2)
+        samples, events = _collect(g, len(a) / rate + 0.4)
         g.close()
-    assert len(samples) > 50
     assert not [ev for ev in events if ev.kind in ("gap", "resync", "bad_record")]
     truth = emu.truth
     t_by_dev = dict(zip(truth.device_ns, truth.t_ns, strict=True))
     raw_max = 254 if protocol == "8bit" else 4094
-    q = caln.quantisation_rad(raw_max)
-    for s in samples:
-        t = t_by_dev[s.device_ns] - emu.t0_ns
-        k = min(int(t // 10_000_000), len(a) - 1)
-        sens = caln.sensor_angles(s.raw.astype(float) / 1.0 * 0 + (s.raw - 1.0) / (raw_max - 1.0))
-        true_sens = caln.sensor_angles_from_model(a[k], e[k])
+    q = cal.quantisation_rad(raw_max)
+    seen = set()
+    for smp in samples:
+        k = int((t_by_dev[smp.device_ns] - emu.t0_ns) * rate // 1_000_000_000)
+        if k >= len(a):
+            continue
+        seen.add(k)
+        sens = cal.sensor_angles((smp.raw - 1.0) / (raw_max - 1.0))
+        true_sens = s_all[k] if n == 22 else s_all[k][list(gm.SENSOR18_IN_22)]
         assert np.all(np.abs(sens - true_sens) <= q + 1e-9)
         if n == 22:
-            got, _ = caln.raw_to_model(s.raw, raw_max)
-            assert np.max(np.abs(got - a[k]) * (np.arange(21) != 3)) < 4 * q.max()
-    # timestamps: sequence numbers consecutive, mapped times monotonic and close to truth
-    assert [s.seq for s in samples] == list(range(len(samples)))
-    err = np.array([s.time_ns - t_by_dev[s.device_ns] for s in samples[20:]]) / 1e6
+            got, _ = cal.raw_to_model(smp.raw, raw_max)
+            assert np.max(np.abs(got - a[k])) <= 2 * q.max() + 1e-9
+    assert len(seen) > 0.9 * len(a)
+    assert [x.seq for x in samples] == list(range(len(samples)))
+    err = np.array([x.time_ns - t_by_dev[x.device_ns] for x in samples[20:]]) / 1e6
     assert np.percentile(np.abs(err), 90) < 3.0
 
 
