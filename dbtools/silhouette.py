@@ -156,7 +156,8 @@ def inscribed_circle(mask: np.ndarray, search: np.ndarray | None = None) -> tupl
     Returns
     -------
     (cx, cy, r) : column and row of the centre pixel, radius in pixels (the
-    Euclidean distance from the centre to the nearest background pixel).
+    Euclidean distance from the centre to the nearest background pixel, exactly).
+    Where several pixels share the maximum, the one nearest their mean.
     """
     m = _check_mask(mask)
     padded = cv2.copyMakeBorder(m, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
@@ -166,9 +167,15 @@ def inscribed_circle(mask: np.ndarray, search: np.ndarray | None = None) -> tupl
                                 cv2.BORDER_CONSTANT, value=0)
         if sp.any():
             dist = np.where(sp > 0, dist, 0.0)
-    idx = int(np.argmax(dist))
-    cy, cx = divmod(idx, dist.shape[1])
-    return float(cx - 1), float(cy - 1), float(dist[cy, cx])
+    # OpenCV's distance transform carries ~1e-6 px of run-to-run float noise, and distances of a
+    # pixel grid tie exactly: take every pixel within 1e-3 px of the maximum (distinct grid
+    # distances are much farther apart) and the one nearest their mean, so the result is stable.
+    dmax = float(dist.max())
+    ys, xs = np.nonzero(dist >= dmax - 1e-3)
+    k = int(np.argmin((ys - ys.mean()) ** 2 + (xs - xs.mean()) ** 2)) if ys.size > 1 else 0
+    cy, cx = int(ys[k]), int(xs[k])
+    # the exact distance is the root of an integer (squared pixel offsets): snap to it
+    return float(cx - 1), float(cy - 1), float(np.sqrt(round(dmax * dmax)))
 
 
 def border_contact(mask: np.ndarray) -> float:

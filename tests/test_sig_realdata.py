@@ -1,0 +1,42 @@
+"""SIG on the real Kinect ASL crops (read in place from the shared data folder)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import shared_subdir
+from recognizers.sig.signature import PERS, extract_signature
+
+
+def _frames(root, letter, n=6):
+    fs = sorted((root / letter).glob("depth_*.png"))
+    return [cv2.imread(str(f), cv2.IMREAD_UNCHANGED) for f in fs[:: max(len(fs) // n, 1)][:n]]
+
+
+@pytest.fixture(scope="module")
+def asl(shared_data):
+    return shared_subdir(shared_data, "asl-fingerspelling-a")
+
+
+def test_extended_fingers_counted(asl):
+    # persistent segments (> 0.8 radii) are extended fingers: V two, W three, I one (little
+    # finger), B one (four fingers held together), A and S none (fists)
+    def n_fingers(letter):
+        return np.array([int(np.sum(extract_signature(d).signature[:, PERS] > 0.8))
+                         for d in _frames(asl, letter, 12)])
+
+    assert np.mean(n_fingers("v") >= 2) >= 0.5
+    assert np.mean(n_fingers("w") >= 3) >= 0.5
+    assert np.median(n_fingers("i")) == 1 and np.median(n_fingers("b")) == 1
+    assert n_fingers("a").max() == 0 and n_fingers("s").max() == 0
+
+
+def test_deterministic_and_wrist_at_the_cut(asl):
+    for d in _frames(asl, "b", 4) + _frames(asl, "y", 4):
+        a, b = extract_signature(d), extract_signature(d.copy())
+        assert a.circle == b.circle and np.array_equal(a.signature, b.signature)
+        # crops: the forearm leaves through the lower part of the image; the wrist points down
+        ang = a.wrist_phi * 2 * np.pi - np.pi
+        assert np.sin(ang) > 0.3
