@@ -39,7 +39,14 @@ Executor = Callable[..., list]
 
 
 def predict_timed(rec, sample) -> tuple[Prediction, float]:
-    """One query: (prediction, seconds). Any failure becomes ``Prediction(error=...)``."""
+    """One query: (prediction, seconds of ``predict_one``). Any failure becomes
+    ``Prediction(error=...)``. The depth frame is read from disk before the clock starts, so
+    the time is the method's own (signature/feature extraction and matching)."""
+    try:
+        if getattr(sample, "has_depth", False):
+            sample.depth_m  # noqa: B018 - cached read, outside the timing
+    except UserError as e:
+        return Prediction(error=f"data: {e}"), 0.0
     t0 = time.perf_counter()
     try:
         pred = rec.predict_one(sample)
