@@ -27,16 +27,22 @@ def _make_db(path, n_per, seed, bad=0):
                 pose = np.zeros(27)
                 pose[6:] = rng.normal(0, 0.02, 21) + {"one": 0.1, "two": 0.5, "side": 1.0}[lab]
                 w.add(id=f"{lab}_{k:03d}", label=lab, source="synthetic", depth_m=d, pose=pose)
-        for k in range(bad):
-            w.add(id=f"bad_{k}", label="one", source="synthetic",
-                  depth_m=np.zeros((240, 320), np.float32))  # no depth reading, no pose
+        if bad:  # no pose on these: the NN bound cannot answer them either
+            tiny = np.full((240, 320), 3.0, np.float32)
+            tiny[100:106, 100:108] = 0.8
+            frames = {"zero": np.zeros((240, 320), np.float32),  # no reading at all
+                      "wall": np.full((240, 320), 1.2, np.float32),  # nothing nearer than the background
+                      "cut": synth_hand((-90, 0), size=(60, 80), centre=(2, 58), radius=30),  # off the border
+                      "tiny": tiny}  # boundary too short
+            for k, d in frames.items():
+                w.add(id=f"bad_{k}", label="one", source="synthetic", depth_m=d)
     return Database.open(path)
 
 
 @pytest.fixture(scope="module")
 def dbs(tmp_path_factory):
     root = tmp_path_factory.mktemp("bench")
-    return _make_db(root / "train", 6, 1), _make_db(root / "test", 3, 2, bad=2), root
+    return _make_db(root / "train", 6, 1), _make_db(root / "test", 3, 2, bad=True), root
 
 
 def test_classify_report(dbs):
@@ -46,15 +52,18 @@ def test_classify_report(dbs):
     saved = json.loads((out / "results.json").read_text())
     for name in ("sig", "sig-exact"):
         r = saved[name]
-        # 9 good queries, all right; the 2 all-zero frames are errors counted as wrong
-        assert r["n_queries"] == 11 and r["errors"]["count"] == 2
-        assert r["accuracy"] == pytest.approx(9 / 11) and r["accuracy_answered"] == 1.0
-        assert "no valid reading" in " ".join(r["errors"]["reasons"])
+        # 9 good queries, all right; the 4 bad frames are errors counted as wrong
+        assert r["n_queries"] == 13 and r["errors"]["count"] == 4
+        assert r["accuracy"] == pytest.approx(9 / 13) and r["accuracy_answered"] == 1.0
+        reasons = " | ".join(r["errors"]["reasons"])
+        for words in ("no valid reading", "no object nearer than the background",
+                      "touches the image border", "boundary too short"):
+            assert words in reasons
         assert (out / r["confusion_png"]).is_file()
         assert r["timings"]["query"]["n"] == 9 and r["timings"]["query"]["p95_ms"] > 0
         assert r["per_class"]["two"]["accuracy"] == 1.0
     nn = saved["nn-pose"]  # the bound uses the true pose: right on every frame that has one
-    assert nn["accuracy"] == pytest.approx(9 / 11) and nn["accuracy_answered"] == 1.0
+    assert nn["accuracy"] == pytest.approx(9 / 13) and nn["accuracy_answered"] == 1.0
     assert "no ground-truth pose" in " ".join(nn["errors"]["reasons"])
     md = (out / "report.md").read_text()
     assert "| sig |" in md and "| sig-exact |" in md
