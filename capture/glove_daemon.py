@@ -68,6 +68,7 @@ def run(spec: dict) -> int:
         clock: dict = {"t0": None}
         emulator = GloveEmulator(_pose_source(spec, clock),
                                  faults=Faults(drift_ppm=float(spec.get("clock_drift_ppm", 0.0)),
+                                               latency_ms=float(spec.get("latency_ms", 0.0)),
                                                seed=int(spec.get("seed", 0))))
         emulator.start()
         clock["emulator_t0"] = emulator.t0_ns
@@ -75,6 +76,7 @@ def run(spec: dict) -> int:
         meta["glove_clock_truth"] = {
             "offset_ns": str(emulator.dev_offset_ns), "boot_ns": str(emulator.boot_ns),
             "drift_ppm": str(emulator.faults.drift_ppm), "emulator_t0_ns": str(emulator.t0_ns),
+            "latency_ms": str(emulator.faults.latency_ms),
             "definition": "device_ns = offset_ns + (host_ns - boot_ns) * (1 + drift_ppm * 1e-6)"}
     elif kind == "cyberglove":
         port = spec.get("port")

@@ -31,7 +31,7 @@ def glove_daemon_spec(kind: str, port: str | None, cfg: dict, t0_ns: int, end_ns
     spec = {"kind": kind, "port": port, "rate_hz": float(cfg["glove"]["rate_hz"]), "t0_ns": t0_ns,
             "end_ns": end_ns, "config": cfg}
     if kind == "sim":
-            spec.update(motion=motion_spec, clock_drift_ppm=float(sim["glove_drift_ppm"]),
-                    seed=int(sim["seed"]))
+        spec.update(motion=motion_spec, clock_drift_ppm=float(sim["glove_drift_ppm"]),
+                    latency_ms=float(sim.get("glove_latency_ms", 0.0)), seed=int(sim["seed"]))
     return DaemonSpec("glove", spec, lambda sp: [sys.executable, "-m", "capture.glove_daemon", str(sp)],
                       restart=kind != "sim")

@@ -19,6 +19,8 @@ Config (``rig.toml``), every key optional; command-line flags override it::
     jitter_ns = 0
     glove_drift_ppm = 40.0          # injected glove clock drift (the emulator picks the offset;
                                     # both are stored as ground truth for sync)
+    glove_latency_ms = 0.0          # injected fixed transport latency of the glove: the device-clock
+                                    # mapping cannot see it, so sync must find it
     [session]
     duration_s = 60
     protocol = "capture/protocols/xu_eight_postures.toml"
@@ -41,7 +43,7 @@ DEFAULTS = {
                "jpeg_quality": 90},
     "glove": {"kind": "none", "rate_hz": 100.0},
     "sim": {"realtime": True, "seed": 0, "drop_prob": 0.0, "jitter_ns": 0,
-            "glove_drift_ppm": 40.0},
+            "glove_drift_ppm": 40.0, "glove_latency_ms": 0.0},
     "session": {"duration_s": None, "protocol": None},
 }
 
