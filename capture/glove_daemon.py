@@ -89,8 +89,10 @@ def run(spec: dict) -> int:
                       "give one with --glove cyberglove:/dev/ttyUSB0", file=sys.stderr)
                 return 4
             port = cands[0]
+    elif kind == "5dt":
+        port = "usb-hid"
     else:
-        print(f"glove daemon: glove kind {kind!r} has no driver in glove/ yet", file=sys.stderr)
+        print(f"glove daemon: unknown glove kind {kind!r}", file=sys.stderr)
         return 4
     meta["glove"]["port"] = port
     cal = Calibration.default(22)
@@ -108,7 +110,10 @@ def run(spec: dict) -> int:
             if t0_ns is None or item.time_ns < t0_ns or (end_ns is not None and item.time_ns >= end_ns):
                 return  # outside the session window [t0, end): the camera records the same window
             try:
-                angles, _extras = cal.with_sensors(len(item.raw)).raw_to_model(item.raw, item.raw_max)
+                if kind == "5dt":  # min/max calibration learnt on line by the 5DT driver
+                    angles = driver.cal.to_model(item.raw / 4096.0) if driver.cal is not None else None
+                else:
+                    angles, _extras = cal.with_sensors(len(item.raw)).raw_to_model(item.raw, item.raw_max)
             except ValueError:
                 angles = None
             seq = item.seq + 1
@@ -132,7 +137,12 @@ def run(spec: dict) -> int:
             _write_status(status_path, status)
             win.update(t=now, n=0, last=now)
 
-    driver = CyberGlove(port, rate_hz=float(spec.get("rate_hz", 100.0)))
+    if kind == "5dt":
+        from glove.fivedt import FiveDTGlove
+
+        driver = FiveDTGlove()
+    else:
+        driver = CyberGlove(port, rate_hz=float(spec.get("rate_hz", 100.0)))
     daemon = GloveDaemon(driver, sink)
     signal.signal(signal.SIGTERM, lambda *_: daemon.stop())
     signal.signal(signal.SIGINT, lambda *_: daemon.stop())

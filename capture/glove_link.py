@@ -25,8 +25,6 @@ def glove_daemon_spec(kind: str, port: str | None, cfg: dict, t0_ns: int, end_ns
     if importlib.util.find_spec("glove.daemon") is None or importlib.util.find_spec("glove.cyberglove") is None:
         raise UserError(f"--glove {kind}: the glove daemon (glove/daemon.py) is not available in this "
                         "installation; record with --glove none")
-    if kind == "5dt" and importlib.util.find_spec("glove.fivedt") is None:
-        raise UserError("--glove 5dt: no 5DT driver in glove/ yet; use cyberglove, sim or none")
     sim = cfg["sim"]
     spec = {"kind": kind, "port": port, "rate_hz": float(cfg["glove"]["rate_hz"]), "t0_ns": t0_ns,
             "end_ns": end_ns, "config": cfg}
