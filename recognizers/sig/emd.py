@@ -64,7 +64,7 @@ def _dphi(sa, sb, ta, tb):
 def _workspace(K):
     return (np.zeros((K, K)), np.empty(K), np.empty(K), np.empty(K), np.empty(K), np.empty(K),
             np.empty(K), np.empty(K, np.int64), np.empty(K, np.int64), np.empty(K, np.bool_),
-            np.empty(K, np.bool_))
+            np.empty(K, np.bool_), np.empty(4 * K + K * K, np.int64), np.empty(2 * K + K * K))
 
 
 @numba.njit(cache=True)
@@ -79,7 +79,7 @@ def _transport(a, b, c, allowed):
 def _transport_ws(a, b, c, allowed, ws):
     M = a.shape[0]
     N = b.shape[0]
-    fbuf, sa, db, u, v, ds, dt, ps, pt, vs, vt = ws
+    fbuf, sa, db, u, v, ds, dt, ps, pt, vs, vt, _ib, _fb = ws
     f = fbuf[:M, :N]
     f[:, :] = 0.0
     for i in range(M):
@@ -204,25 +204,33 @@ def _solve_components(a, b, c, allowed, delta, wsp):
     n = N - 1
     f = wsp[0][:M, :N]
     f[:, :] = 0.0
-    parent = np.arange(m + n)
+    ib = wsp[11]
+    fb = wsp[12]
+    K = wsp[0].shape[0]
+    parent = ib[:m + n]
+    root = ib[2 * K:2 * K + m + n]
+    ai = ib[4 * K:4 * K + m * n]
+    rows = fb[:m]
+    cols = fb[K:K + n]
+    ac = fb[2 * K:2 * K + m * n]
+    for k in range(m + n):
+        parent[k] = k
     for i in range(m):
+        rows[i] = a[i + 1]
         for j in range(n):
             if allowed[i + 1, j + 1]:
                 ri = _uf_find(parent, i)
                 rj = _uf_find(parent, m + j)
                 if ri != rj:
                     parent[rj] = ri
-    rows = a[1:].copy()
-    cols = b[1:].copy()
-    root = np.empty(m + n, np.int64)
+    for j in range(n):
+        cols[j] = b[j + 1]
     for k in range(m + n):
         root[k] = _uf_find(parent, k)
-    done = np.zeros(m + n, np.bool_)
     for k in range(m + n):
         r = root[k]
-        if done[r]:
-            continue
-        done[r] = True
+        if r != k:
+            continue  # each component once, at its root
         ns = 0
         nt = 0
         for i in range(m):
@@ -234,24 +242,25 @@ def _solve_components(a, b, c, allowed, delta, wsp):
         if ns == 0 or nt == 0:
             continue
         if ns == 1 or nt == 1:
-            # arcs of the component by increasing cost (stable: by index)
+            # arcs of the component (as i * n + j) by increasing cost, ties by index: insertion sort
             na = 0
-            ai = np.empty(ns * nt, np.int64)
-            aj = np.empty(ns * nt, np.int64)
-            ac = np.empty(ns * nt)
             for i in range(m):
                 if root[i] != r:
                     continue
                 for j in range(n):
                     if root[m + j] == r and allowed[i + 1, j + 1]:
-                        ai[na] = i
-                        aj[na] = j
-                        ac[na] = c[i + 1, j + 1]
+                        x = c[i + 1, j + 1]
+                        q = na
+                        while q > 0 and ac[q - 1] > x:
+                            ac[q] = ac[q - 1]
+                            ai[q] = ai[q - 1]
+                            q -= 1
+                        ac[q] = x
+                        ai[q] = i * n + j
                         na += 1
-            order = np.argsort(ac[:na], kind="mergesort")
             for q in range(na):
-                i = ai[order[q]]
-                j = aj[order[q]]
+                i = ai[q] // n
+                j = ai[q] % n
                 x = min(rows[i], cols[j])
                 if x > 0.0:
                     f[i + 1, j + 1] += x
