@@ -38,6 +38,8 @@ class Recognizer(ABC):
     name: str = ""
     #: tasks this method supports: "classify", "regress"
     tasks: tuple[str, ...] = ("classify",)
+    #: frames a sample must have for this method ("depth", "color"); the harness keeps only those
+    requires: tuple[str, ...] = ("depth",)
 
     @abstractmethod
     def fit(self, db) -> "Recognizer":

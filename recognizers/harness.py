@@ -33,7 +33,7 @@ from recognizers.metrics import (
     timing_summary,
 )
 
-__all__ = ["predict_timed", "serial_executor", "run_benchmark", "Executor"]
+__all__ = ["predict_timed", "serial_executor", "parallel_executor", "run_benchmark", "Executor"]
 
 Executor = Callable[..., list]
 
@@ -72,6 +72,32 @@ def serial_executor(rec, samples: Iterable, desc: str = "", total: int | None = 
                                                 disable=None)]
 
 
+def parallel_executor(ex) -> Executor:
+    """The query loop on a ``dbtools.executor.Executor`` (process pool or Dask): the fitted
+    recognizer is sent to each worker once, the samples in chunks; results keep their order."""
+    if getattr(ex, "workers", 1) <= 1 and type(ex).__name__ == "SerialExecutor":
+        return serial_executor
+
+    def run(rec, samples: Iterable, desc: str = "", total: int | None = None):
+        items = list(samples)
+        print(f"{desc}: {len(items)} queries on {ex.describe()}", flush=True)
+        return ex.map(predict_timed, items, shared=rec)
+
+    return run
+
+
+def _views_for(rec, train_db, test_db):
+    """Train/test views holding only samples with the frames ``rec.requires``; counts dropped."""
+    need = set(getattr(rec, "requires", ("depth",)))
+    flags = {"has_depth": True} if "depth" in need else {}
+    if "color" in need:
+        flags["has_color"] = True
+    if not flags:
+        return train_db, test_db, 0
+    tr, te = train_db.filter(**flags), test_db.filter(**flags)
+    return tr, te, len(test_db) - len(te)
+
+
 def _reason(msg: str) -> str:
     """Group error messages by their stem: the text before the first ':', numbers replaced by #."""
     import re
@@ -108,7 +134,8 @@ def _db_info(db) -> dict:
 
 def run_benchmark(train_db, test_db, methods: Sequence[str], task: str, out: str | Path, *,
                   executor: Executor | None = None, method_options: dict | None = None,
-                  best_of: int = 5, log: Callable[[str], None] = print) -> dict:
+                  best_of: int = 5, log: Callable[[str], None] = print,
+                  perturbations: Sequence | None = None) -> dict:
     """Fit each method on ``train_db``, predict ``test_db``, write the report folder.
 
     Parameters
@@ -120,6 +147,8 @@ def run_benchmark(train_db, test_db, methods: Sequence[str], task: str, out: str
     executor : replaces ``serial_executor`` for the query loop
     method_options : {name: {option: value}} passed to the method factories
     best_of : k of the best-of-k pose score (the paper's SIG5)
+    perturbations : ``recognizers.perturb.parse_perturb(spec)``: score every method again on
+        the test frames under each level (the robustness suite)
 
     Returns
     -------
@@ -133,10 +162,9 @@ def run_benchmark(train_db, test_db, methods: Sequence[str], task: str, out: str
     out.mkdir(parents=True, exist_ok=True)
     executor = executor or serial_executor
     method_options = method_options or {}
-    test_ids = list(test_db.ids)
+    all_test, all_train = test_db, train_db
     truth_labels = list(test_db.labels) if test_db.labels is not None else [None] * len(test_db)
     truth_poses = np.asarray(test_db.poses, np.float64)
-    train_pose = dict(zip(train_db.ids, np.asarray(train_db.poses, np.float64), strict=True))
     has_labels = any(t is not None for t in truth_labels)
     if task == "classify" and not has_labels:
         raise UserError(f"{getattr(test_db, 'root', 'test database')}: no labels to classify")
@@ -151,6 +179,19 @@ def run_benchmark(train_db, test_db, methods: Sequence[str], task: str, out: str
         rec = make_method(name, **method_options.get(name, {}))
         rec.set_task(task)
         r: dict = {"method": name, "task": task}
+        train_db, test_db, skipped = _views_for(rec, all_train, all_test)
+        if skipped:
+            r["queries_without_required_frames"] = skipped
+            log(f"{name}: {skipped} of {len(all_test)} queries lack a {'/'.join(rec.requires)} frame and are left out")
+        test_ids = list(test_db.ids)
+        truth_labels = list(test_db.labels) if test_db.labels is not None else [None] * len(test_db)
+        truth_poses = np.asarray(test_db.poses, np.float64)
+        train_pose = dict(zip(train_db.ids, np.asarray(train_db.poses, np.float64), strict=True))
+        if not len(test_db) or not len(train_db):
+            r["fit_error"] = f"no samples with the {'/'.join(rec.requires)} frames this method needs"
+            results[name] = r
+            log(f"{name}: {r['fit_error']}")
+            continue
         t0 = time.perf_counter()
         try:
             rec.fit(train_db)
@@ -192,6 +233,11 @@ def run_benchmark(train_db, test_db, methods: Sequence[str], task: str, out: str
                 r["per_class_fingertip_mm"] = {
                     lab: _stats(err["fingertip_mm"][[t == lab for t in truth_labels]])
                     for lab in sorted({t for t in truth_labels if t is not None})}
+        if perturbations:
+            from recognizers.robustness import score_level
+
+            r["robustness"] = {p.name: score_level(rec, test_db, p, executor, task, truth_labels, truth_poses)
+                               for p in perturbations}
         r["params"] = rec.params()
         r["info"] = rec.info()
         _write_predictions(out / f"predictions_{name}.csv", test_ids, truth_labels, preds, pairs)
@@ -200,6 +246,11 @@ def run_benchmark(train_db, test_db, methods: Sequence[str], task: str, out: str
     if task == "regress" and tip_boxes:
         plot_error_boxes(tip_boxes, out / "fingertip_errors.png", title="fingertip error per query")
         results["_run"]["fingertip_png"] = "fingertip_errors.png"
+    if perturbations:
+        from recognizers.robustness import plot_robustness
+
+        if plot_robustness(results, out / "robustness.png") is not None:
+            results["_run"]["robustness_png"] = "robustness.png"
     results["_run"]["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
     (out / "results.json").write_text(json.dumps(results, indent=2, default=_json_default))
     from recognizers.report import write_report

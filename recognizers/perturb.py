@@ -7,6 +7,9 @@ consistently (the same warp, the same occluder):
 - ``rotate:A-B``  in-plane rotation about the hand centre, degrees (A..B in 4 steps of 30 for 0-90);
 - ``scale:A-B``   zoom about the hand centre by s (5 levels); depth is divided by s, as
   if the hand had moved closer, so the image and the depth agree;
+  both first widen the image by ``PAD_FRACTION`` on every side with its edge pixels
+  replicated (a forearm cut by a crop's border runs on to the new border), so no part
+  of the hand leaves the frame;
 - ``noise:S``     Gaussian depth noise of S mm on valid pixels, and S grey levels on colour;
 - ``occlude:F``   a block covering a fraction F of the hand's bounding box loses its
   depth (0) and turns grey in colour.
@@ -29,6 +32,8 @@ from dbtools.errors import UserError
 from dbtools.silhouette import SegmentationError, inscribed_circle, nearest_silhouette
 
 KINDS = ("rotate", "scale", "noise", "occlude")
+#: rotate/scale first widen the image by this fraction of its size on every side
+PAD_FRACTION = 0.25
 
 
 @dataclass(frozen=True)
@@ -80,11 +85,6 @@ def _centre(depth_m: np.ndarray) -> tuple[float, float, np.ndarray | None]:
         return (w - 1) / 2, (h - 1) / 2, None
 
 
-def _warp(img: np.ndarray, m: np.ndarray, size: tuple[int, int], nearest: bool, border) -> np.ndarray:
-    flags = cv2.INTER_NEAREST if nearest else cv2.INTER_LINEAR
-    return cv2.warpAffine(img, m, size, flags=flags, borderMode=cv2.BORDER_CONSTANT, borderValue=border)
-
-
 def perturb_arrays(depth_m: np.ndarray, color: np.ndarray | None, p: Perturbation,
                    seed: int = 0) -> tuple[np.ndarray, np.ndarray | None]:
     """Apply one perturbation to a depth image (metres) and its registered colour image."""
@@ -94,19 +94,23 @@ def perturb_arrays(depth_m: np.ndarray, color: np.ndarray | None, p: Perturbatio
     h, w = depth.shape
     rng = np.random.default_rng(seed)
     if p.kind in ("rotate", "scale"):
+        # widen the field of view first (edges replicated: a cut forearm runs on to the new
+        # border), so that no part of the hand leaves the image when it turns or grows
+        pad = int(round(PAD_FRACTION * max(h, w)))
+        depth = cv2.copyMakeBorder(depth, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
         cx, cy, _ = _centre(depth)
         angle, s = (p.level, 1.0) if p.kind == "rotate" else (0.0, p.level)
         m = cv2.getRotationMatrix2D((cx, cy), angle, s)
-        valid = depth[depth > 0]
-        bg = float(valid.max()) if valid.size else 0.0  # fill with the far background
-        d = _warp(depth, m, (w, h), True, bg) / s
+        d = cv2.warpAffine(depth, m, depth.shape[::-1], flags=cv2.INTER_NEAREST,
+                           borderMode=cv2.BORDER_REPLICATE) / s
         c = None
         if color is not None:
-            mc = m.copy()
-            if color.shape[:2] != depth.shape:  # registered by the crop: scale the centre
-                sx, sy = color.shape[1] / w, color.shape[0] / h
-                mc = cv2.getRotationMatrix2D((cx * sx, cy * sy), angle, s)
-            c = _warp(color, mc, (color.shape[1], color.shape[0]), False, (0, 0, 0))
+            sx, sy = color.shape[1] / w, color.shape[0] / h  # registered by the crop
+            cpx, cpy = int(round(pad * sx)), int(round(pad * sy))
+            cp = cv2.copyMakeBorder(color, cpy, cpy, cpx, cpx, cv2.BORDER_REPLICATE)
+            mc = cv2.getRotationMatrix2D(((cx - pad) * sx + cpx, (cy - pad) * sy + cpy), angle, s)
+            c = cv2.warpAffine(cp, mc, (cp.shape[1], cp.shape[0]), flags=cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REPLICATE)
         return d.astype(np.float32), c
     if p.kind == "noise":
         d = depth + (depth > 0) * rng.normal(0, p.level * 1e-3, depth.shape).astype(np.float32)
@@ -147,4 +151,5 @@ def perturb_sample(sample, p: Perturbation):
     out.__dict__["depth_m"] = d  # the cached_property slots of Sample
     out.__dict__["color"] = c
     out.__dict__["mask"] = None  # a stored mask no longer matches the perturbed frame
+    out.perturbation = p.name  # feature caches keyed by file path must tell the copy apart
     return out

@@ -69,6 +69,20 @@ def write_report(results: dict, path: str | Path) -> Path:
         L += ["## Confusion matrices", ""] + [f"![{n}]({p})" for n, p in figs] + [""]
     if run.get("fingertip_png"):
         L += ["## Fingertip errors", "", f"![fingertip errors]({run['fingertip_png']})", ""]
+    from recognizers.robustness import robustness_rows
+
+    head, rows = robustness_rows(results)
+    if rows:
+        L += ["## Robustness (perturbed test frames)", "",
+              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        L += ["| " + " | ".join(r) + " |" for r in rows] + [""]
+        if run.get("robustness_png"):
+            L += [f"![robustness]({run['robustness_png']})", ""]
+    skipped = {n: results[n]["queries_without_required_frames"] for n in names
+               if results[n].get("queries_without_required_frames")}
+    if skipped:
+        L += ["Queries left out because the method needs a frame they lack (e.g. colour): "
+              + ", ".join(f"{n} {k}" for n, k in skipped.items()), ""]
     L += ["Accuracy counts a frame error as a wrong answer; 'answered' leaves them out. Pose errors "
           "are mean Euclidean distances (mm) between forward-kinematics points of the true and "
           "the predicted pose with the wrist translation removed.", ""]

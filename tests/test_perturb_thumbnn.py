@@ -1,11 +1,12 @@
 """Robustness perturbations (known geometric answers) and the plain thumbnail baseline."""
 
+import cv2
 import numpy as np
 import pytest
 
 from dbtools.database import Database, DatabaseWriter
 from dbtools.errors import UserError
-from recognizers.perturb import Perturbation, parse_perturb, perturb_arrays, perturb_sample
+from recognizers.perturb import PAD_FRACTION, Perturbation, parse_perturb, perturb_arrays, perturb_sample
 from recognizers.thumbnn import ThumbnailNN
 
 
@@ -34,9 +35,15 @@ def test_parse_expands_levels_and_rejects_garbage():
             parse_perturb(bad)
 
 
+def _padded(d):
+    pad = int(round(PAD_FRACTION * max(d.shape)))
+    return np.pad(d, pad, mode="edge")
+
+
 def test_rotate_90_turns_a_right_finger_up():
     d, _ = perturb_arrays(_hand(), None, Perturbation("rotate", 90))
-    up = _hand(finger="up")
+    up = _padded(_hand(finger="up"))
+    assert d.shape == up.shape
     hand, expect = d < 1.0, up < 1.0
     assert (hand ^ expect).sum() < 0.05 * expect.sum()
 
@@ -47,6 +54,15 @@ def test_scale_grows_area_and_brings_the_hand_closer():
     hand = (d > 0) & (d < 1.0)
     assert hand.sum() / (base < 1.0).sum() == pytest.approx(1.69, rel=0.08)
     assert np.median(d[hand]) == pytest.approx(0.8 / 1.3, abs=1e-6)
+
+
+def test_colour_follows_the_depth_warp():
+    base = _hand()
+    color = np.where((base < 1.0)[..., None], 255, 0).astype(np.uint8).repeat(3, axis=2)
+    color = cv2.resize(color, (2 * base.shape[1], 2 * base.shape[0]), interpolation=cv2.INTER_NEAREST)
+    d, c = perturb_arrays(base, color, Perturbation("rotate", 60))
+    small = cv2.resize(c[..., 0], d.shape[::-1], interpolation=cv2.INTER_AREA) > 127
+    assert ((d < 1.0) ^ small).sum() < 0.08 * (d < 1.0).sum()
 
 
 def test_noise_and_occlusion_levels():
@@ -63,13 +79,17 @@ def test_noise_and_occlusion_levels():
     assert (c == 128).all(axis=2).sum() == lost  # colour occluded where depth is
 
 
+def _db_of(path, depths, labels):
+    with DatabaseWriter(path, sources=["synthetic"]) as w:
+        for i, (d, lab) in enumerate(zip(depths, labels)):
+            w.add(id=f"s{i}", label=lab, depth_m=d)
+    return Database.open(path)
+
+
 @pytest.fixture()
 def tiny_db(tmp_path):
-    path = tmp_path / "db"
-    with DatabaseWriter(path, sources=["synthetic"]) as w:
-        for i, fing in enumerate(["right", "up", "right", "up"]):
-            w.add(id=f"s{i}", label=fing, depth_m=_hand(finger=fing, length=24 + 5 * i))
-    return Database.open(path)
+    fingers = ["right", "up", "right", "up"]
+    return _db_of(tmp_path / "db", [_hand(finger=f, length=24 + 5 * i) for i, f in enumerate(fingers)], fingers)
 
 
 def test_thumbnail_nn_finds_itself_and_is_not_rotation_invariant(tiny_db):
@@ -77,6 +97,8 @@ def test_thumbnail_nn_finds_itself_and_is_not_rotation_invariant(tiny_db):
     for s in tiny_db:
         p = nn.predict_one(s)
         assert p.neighbours[0] == s.id and p.label == s.label and p.distances[0] < 1e-6
-    right = tiny_db["s0"]
-    turned = nn.predict_one(perturb_sample(right, Perturbation("rotate", 90)))
+    # the same field of view as a perturbed frame: a "right" hand turned by 90 degrees
+    wide = ThumbnailNN().fit(_db_of(tiny_db.root.parent / "wide", [_padded(s.depth_m) for s in tiny_db],
+                                    tiny_db.labels))
+    turned = wide.predict_one(perturb_sample(tiny_db["s0"], Perturbation("rotate", 90)))
     assert turned.label == "up"  # the plain baseline follows the pixels, not the posture

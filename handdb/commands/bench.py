@@ -25,6 +25,15 @@ def register(sub) -> None:
                    help="with --train == --test: per label, the last fraction F of the frames "
                    "(contiguous, by sequence and frame number) are the queries, the rest the database")
     p.add_argument("--limit", type=int, help="use at most this many queries (evenly spaced)")
+    p.add_argument("--with-color", action="store_true",
+                   help="use only samples that have a colour frame (so that every method sees the "
+                   "same queries when some need colour)")
+    p.add_argument("--perturb", metavar="SPEC",
+                   help="robustness suite: rotate:A-B,scale:A-B,noise:SIGMA_MM,occlude:FRACTION "
+                   "(each level scored on the perturbed test frames)")
+    p.add_argument("--workers", type=int, help="local worker processes for the queries (default 1)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the queries on a Dask cluster (tcp://host:8786, or local:N)")
     p.set_defaults(func=run)
 
 
@@ -68,9 +77,23 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"{args.train}: no training samples (split {args.train_split!r})")
     if not len(test):
         raise UserError(f"{args.test}: no test samples (split {args.test_split!r})")
+    if args.with_color:
+        train, test = train.filter(has_color=True), test.filter(has_color=True)
+        if not len(train) or not len(test):
+            raise UserError("--with-color: no samples with a colour frame in the train or test database")
     if args.limit and args.limit < len(test):
         test = test.take(np.linspace(0, len(test) - 1, args.limit).round().astype(int))
+    perturbations = None
+    if args.perturb:
+        from recognizers.perturb import parse_perturb
+
+        perturbations = parse_perturb(args.perturb)
     print(f"bench: {len(train)} database samples, {len(test)} queries, task {args.task}")
-    run_benchmark(train, test, names, args.task, args.out)
+    from dbtools.executor import make_executor
+    from recognizers.harness import parallel_executor
+
+    with make_executor(args.workers or 1, args.scheduler) as ex:
+        run_benchmark(train, test, names, args.task, args.out, executor=parallel_executor(ex),
+                      perturbations=perturbations)
     print(f"bench: wrote {args.out}/results.json and report.md")
     return 0

@@ -43,7 +43,9 @@ def _cache_key(sample, fx: FeatureExtractor) -> tuple | None:
         return None
     if d is None:
         return None
-    return (str(d), str(c), tuple(sorted(fx.params().items())), fx.use_color)
+    # a perturbed copy (recognizers.perturb) shares the file paths but not the pixels
+    return (str(d), str(c), tuple(sorted(fx.params().items())), fx.use_color,
+            getattr(sample, "perturbation", None))
 
 
 def raw_features_cached(sample, fx: FeatureExtractor) -> RawFeatures:
@@ -77,6 +79,10 @@ class XuRecognizer(Recognizer):
     """
 
     tasks = ("classify",)
+
+    @property
+    def requires(self) -> tuple[str, ...]:
+        return ("depth", "color") if self.q > 0 else ("depth",)
 
     def __init__(self, name: str = "src", classifier: str = "src", m: int = 60, bof_ratio: float = 0.6,
                  segment: str = "nearest", lam: float = 0.01, ksvd_atoms: int = 30,
