@@ -37,8 +37,18 @@ class NearestPoseOracle(Recognizer):
             return poses[:, N_WRIST:]
         return hand_points(poses)[:, list(TIP_POINTS), :]
 
+    @staticmethod
+    def _hand_frame(poses: np.ndarray) -> np.ndarray:
+        """Glove-only poses (no wrist orientation): compare in the hand frame, as the metrics do."""
+        p = np.array(poses, np.float64, copy=True)
+        p[~np.all(np.isfinite(p[:, :N_WRIST]), 1), :N_WRIST] = 0.0
+        return p
+
     def fit(self, db) -> "NearestPoseOracle":
         poses = np.asarray(db.poses, np.float64)
+        self.hand_frame = not np.all(np.isfinite(poses[:, :3]), 1).any()
+        if self.hand_frame:
+            poses = self._hand_frame(poses)
         ok = np.all(np.isfinite(poses), 1)
         if not ok.any():
             raise FrameError("nn-pose needs database poses; this database has none")
@@ -52,6 +62,8 @@ class NearestPoseOracle(Recognizer):
 
     def predict_one(self, sample) -> Prediction:
         q = np.asarray(sample.pose, np.float64)
+        if self.hand_frame and q.shape == (27,):
+            q = self._hand_frame(q[None])[0]
         if q.shape != (27,) or not np.all(np.isfinite(q)):
             raise FrameError(f"sample {sample.id} has no ground-truth pose")
         f = self._features(q[None])[0]

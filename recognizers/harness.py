@@ -224,6 +224,8 @@ def run_benchmark(train_db, test_db, methods: Sequence[str], task: str, out: str
             err = regression_errors(truth_poses, pp)
             r["fingertip_mm"] = _stats(err["fingertip_mm"])
             r["joint_mm"] = _stats(err["joint_mm"])
+            if err["hand_frame"].any():  # glove-only poses: no wrist orientation to compare
+                r["pose_errors_in_hand_frame"] = int(err["hand_frame"].sum())
             tip_boxes[name] = err["fingertip_mm"]
             best = _best_of(preds, truth_poses, train_pose, best_of)
             if best is not None:

@@ -67,10 +67,19 @@ def hand_points(poses: np.ndarray) -> np.ndarray:
 
 def regression_errors(true_poses: np.ndarray, pred_poses: np.ndarray) -> dict:
     """Per-query errors (mm) between poses (N, 27): mean over fingertips and over all 20 points.
-    Rows with a non-finite pose on either side give NaN."""
-    t = np.asarray(true_poses, np.float64)
-    p = np.asarray(pred_poses, np.float64)
-    ok = np.all(np.isfinite(t), 1) & np.all(np.isfinite(p), 1)
+
+    Where either side has no wrist rotation (a glove-only database: the glove gives the joint
+    angles but not the hand's orientation in the camera), both are compared in the hand frame
+    (wrist rotation zero); ``hand_frame`` marks those rows.  Rows with non-finite joint angles
+    on either side give NaN."""
+    t = np.array(true_poses, np.float64, copy=True)
+    p = np.array(pred_poses, np.float64, copy=True)
+    no_rot = ~(np.all(np.isfinite(t[:, :3]), 1) & np.all(np.isfinite(p[:, :3]), 1))
+    t[no_rot, :N_WRIST] = 0.0
+    p[no_rot, :N_WRIST] = 0.0
+    ok = np.all(np.isfinite(t[:, N_WRIST:]), 1) & np.all(np.isfinite(p[:, N_WRIST:]), 1)
+    t[:, 3:N_WRIST] = np.nan_to_num(t[:, 3:N_WRIST])
+    p[:, 3:N_WRIST] = np.nan_to_num(p[:, 3:N_WRIST])
     tip = np.full(len(t), np.nan)
     joint = np.full(len(t), np.nan)
     if ok.any():
@@ -78,7 +87,7 @@ def regression_errors(true_poses: np.ndarray, pred_poses: np.ndarray) -> dict:
         d = np.linalg.norm(pt - pp, axis=-1)  # (n, 20)
         tip[ok] = d[:, list(TIP_POINTS)].mean(1)
         joint[ok] = d.mean(1)
-    return {"fingertip_mm": tip, "joint_mm": joint}
+    return {"fingertip_mm": tip, "joint_mm": joint, "hand_frame": no_rot & ok}
 
 
 def timing_summary(seconds: list[float]) -> dict:

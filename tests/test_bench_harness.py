@@ -136,3 +136,20 @@ def test_cli(dbs, capsys):
                "--method", "sig", "--task", "classify", "--out", str(root / "hold")])
     r = json.loads((root / "hold" / "results.json").read_text())
     assert rc == 0 and r["_run"]["test"]["n"] == 6 and r["_run"]["train"]["n"] == 12
+
+
+def test_glove_only_poses_are_compared_in_the_hand_frame():
+    from dbtools.refposes import reference_pose
+
+    rot = np.r_[0.3, -1.2, 0.4, 10.0, 20.0, 500.0]
+    a, b = reference_pose("fist", wrist=rot), reference_pose("open", wrist=rot)
+    full = regression_errors(a[None], b[None])
+    glove_only = b.copy()
+    glove_only[:6] = np.nan  # a glove gives the joint angles, not the hand's orientation
+    e = regression_errors(a[None], glove_only[None])
+    # the same finger articulation error, measured in the hand frame
+    assert e["fingertip_mm"][0] == pytest.approx(full["fingertip_mm"][0], rel=1e-9)
+    assert e["hand_frame"][0] and not full["hand_frame"][0]
+    broken = b.copy()
+    broken[10] = np.nan
+    assert np.isnan(regression_errors(a[None], broken[None])["fingertip_mm"][0])
