@@ -49,18 +49,6 @@ def pin_threads() -> None:
         pass
 
 
-_SHARED: dict[int, Any] = {}
-
-
-def _init_worker(shared: Any) -> None:
-    pin_threads()
-    _SHARED[0] = shared
-
-
-def _call_shared(fn: Callable, chunk: Sequence) -> list:
-    return [fn(_SHARED[0], x) for x in chunk]
-
-
 def _call_with(fn: Callable, shared: Any, chunk: Sequence) -> list:
     return [fn(shared, x) for x in chunk]
 
@@ -98,25 +86,40 @@ class SerialExecutor(Executor):
 
 
 class ProcessExecutor(Executor):
-    """A local process pool; ``chunks_per_worker`` trades balance against pickling overhead."""
+    """A local process pool, started on first use and kept until ``close()``.
+
+    ``shared`` travels with each chunk (pickled once per chunk, not per item), so one pool
+    serves successive maps with different shared objects; ``chunks_per_worker`` trades load
+    balance against that pickling.
+    """
 
     def __init__(self, workers: int | None = None, chunks_per_worker: int = 4) -> None:
         self.workers = workers or os.cpu_count() or 1
         self.chunks_per_worker = chunks_per_worker
+        self._pool = None
+
+    def _get_pool(self):
+        if self._pool is None:
+            import multiprocessing as mp
+            from concurrent.futures import ProcessPoolExecutor
+
+            ctx = mp.get_context("spawn")  # no forked copies of open3d / numba thread pools
+            self._pool = ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=pin_threads)
+        return self._pool
 
     def map(self, fn, items, shared=None):
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
         items = list(items)
         if not items:
             return []
-        ctx = mp.get_context("spawn")  # no forked copies of open3d / numba thread pools
         chunks = _chunks(items, self.workers * self.chunks_per_worker)
-        with ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker,
-                                 initargs=(shared,)) as pool:
-            parts = list(pool.map(_call_shared, [fn] * len(chunks), chunks))
+        pool = self._get_pool()
+        parts = list(pool.map(_call_with, [fn] * len(chunks), [shared] * len(chunks), chunks))
         return [r for part in parts for r in part]
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
 
 
 class DaskExecutor(Executor):

@@ -36,8 +36,9 @@ def test_dask_and_process_pool_match_serial(small):
     with make_executor(scheduler="local:2") as ex:
         dask = run_benchmark(train, test, methods, "classify", root / "dask",
                              executor=parallel_executor(ex), log=lambda s: None)
-    pool = run_benchmark(train, test, methods, "classify", root / "pool",
-                         executor=parallel_executor(ProcessExecutor(2)), log=lambda s: None)
+    with ProcessExecutor(2) as ex:
+        pool = run_benchmark(train, test, methods, "classify", root / "pool",
+                             executor=parallel_executor(ex), log=lambda s: None)
     for name in methods:
         assert _answers(dask, name) == _answers(ref, name) == _answers(pool, name)
         assert _predictions(root / "dask", name) == _predictions(root / "serial", name)

@@ -20,9 +20,13 @@ SHARED = {"offset": 0.25}
 def test_process_pool_matches_serial_in_order():
     items = list(range(23))
     ref = SerialExecutor().map(_work, items, SHARED)
-    got = ProcessExecutor(2).map(_work, items, SHARED)
-    assert got == ref
-    assert [x for _, x in got] == items
+    with ProcessExecutor(2) as ex:
+        got = ex.map(_work, items, SHARED)
+        assert got == ref
+        assert [x for _, x in got] == items
+        # the same pool serves a second map with another shared object
+        other = {"offset": -1.0}
+        assert ex.map(_work, items[:5], other) == SerialExecutor().map(_work, items[:5], other)
 
 
 def test_local_dask_cluster_matches_serial():
