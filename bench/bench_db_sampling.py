@@ -8,16 +8,17 @@ Cases (times are wall clock on a shared 2-core machine; numba kernels warmed up 
 2. 300,000 poses of 21 angles (the same kind of recording at 200 Hz) -> 10,000 samples.
 3. The real LIBRAS CyberGlove poses (3,100, ``dbtools.importers.libras``): |Lambda| at
    epsilon = 5, 10, 20 degrees.
-4. (not with --quick) worst case: 300,000 poses drawn uniformly inside the joint limits
-   (no structure, so the triangle-inequality pruning helps little) -> 10,000 samples.
+4. (only with --worst-case) 300,000 poses drawn uniformly inside the joint limits: no
+   structure, so no pruning helps and about N x k distances are measured -> 10,000 samples.
 
-Usage: ``.venv/bin/python bench/bench_db_sampling.py [--quick]``; writes
+Usage: ``.venv/bin/python bench/bench_db_sampling.py [--quick] [--worst-case]``; writes
 ``bench/results/db_sampling.json``.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -81,13 +82,15 @@ def libras_poses() -> np.ndarray | None:
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="smaller sizes (CI smoke run)")
+    ap.add_argument("--worst-case", action="store_true", help="also sample uniform random poses (minutes)")
     args = ap.parse_args()
     import numba
 
     print(f"low-dispersion sampling benchmark ({numba.config.NUMBA_NUM_THREADS} numba threads)")
-    warm = np.random.default_rng(0).normal(size=(2000, 21))
-    low_dispersion_sample(warm, max_samples=50)
-    low_dispersion_sample(warm[:100], max_samples=50)
+    warm = np.random.default_rng(0).normal(size=(30000, 21))
+    low_dispersion_sample(warm, max_samples=50)  # parallel kernel
+    low_dispersion_sample(warm[:100], max_samples=50)  # serial kernel
+    load_before = os.getloadavg()
     results = []
 
     print("1. paper-sized Omega: 14,230 poses of a simulated recording at 30 fps")
@@ -116,13 +119,16 @@ def main() -> int:
             results.append(r)
             libras[str(eps)] = r["n_lambda"]
 
-    if not args.quick:
+    if args.worst_case:
         print(f"4. worst case: {n_big:,} poses uniform inside the joint limits -> {k_big:,} samples")
         U = np.rad2deg(np.random.default_rng(3).uniform(ANGLE_LOWER, ANGLE_UPPER, size=(n_big, 21)))
         results.append(run_case(f"uniform{n_big} max={k_big}", U, 1, eps=0.0, k=k_big))
 
+    load_after = os.getloadavg()
+    print(f"load average (1, 5, 15 min) before {load_before}, after {load_after} on {os.cpu_count()} cores")
     path = write_result("db_sampling", {"quick": args.quick, "cases": results, "libras_lambda_sizes": libras,
-                                        "threads": numba.config.NUMBA_NUM_THREADS})
+                                        "threads": numba.config.NUMBA_NUM_THREADS,
+                                        "load_average_before": load_before, "load_average_after": load_after})
     print(f"wrote {path}")
     return 0
 

@@ -23,17 +23,19 @@ Exact farthest pair (``farthest="exact"``, default)
     2-approximation: the second hop is the farthest point from a data point).
 
 Farthest-point iterations
-    Each point keeps its distance to, and the index of, its nearest sample in
-    Lambda.  When s joins, a point i whose nearest sample c has
-    d(c, s) >= 2 d(i, c) cannot get closer to s (triangle inequality), so only
-    the others are measured, and a partial sum that already exceeds the current
-    distance is abandoned.  Rows are also grouped in blocks of consecutive rows
-    (a recording's neighbouring frames are close) with a centre and radius; a
-    block whose rows are all nearer to Lambda than d(centre, s) - radius is
-    skipped without touching its rows.  The loop is exact (up to floating
-    rounding in the pruning bounds, which are given a relative slack of 1e-12),
-    deterministic (fixed blocks and chunks, ties to the smallest index) and
-    parallel (numba ``prange``) for large inputs.
+    Each point keeps its distance to its nearest sample in Lambda.  Rows are
+    grouped in blocks of 64 consecutive rows (a recording's neighbouring frames
+    are close) with a centre and a radius; when s joins, a block whose rows
+    are all nearer to Lambda than d(centre, s) - radius cannot change
+    (triangle inequality) and is skipped without touching its rows.  The
+    other blocks, a row i whose nearest member c has d(c, s) >= 2 d(i, c) cannot
+    come closer either and is left out; if many rows remain, the block is
+    measured in one pass with a kernel that runs over the rows innermost
+    (features also stored transposed), so it vectorises for any D; otherwise
+    row by row, abandoning a sum that exceeds the row's distance half-way.  The
+    loop is exact (the pruning bound gets a relative slack of 1e-12 against
+    floating rounding), deterministic (fixed blocks and chunks, ties to the
+    smallest index) and parallel (numba ``prange``) for large inputs.
 """
 
 from __future__ import annotations
@@ -201,37 +203,90 @@ def farthest_pair(X: np.ndarray, group: int = 1, exact: bool = True) -> tuple[in
     return bi, bj, bd, stats
 
 
-@nb.njit(cache=True, inline="always", fastmath={"nsz", "arcp", "contract", "reassoc"})
+_FAST = {"nsz", "arcp", "contract", "reassoc"}
+
+
+@nb.njit(cache=True, inline="always", fastmath=_FAST)
 def _dist_below(X, i, s, g, lim):
-    """Sum of group norms between rows i and s, abandoned once it reaches ``lim``.
+    """Sum of group norms between rows i and s of X (N, D), abandoned after half if it reaches ``lim``.
 
     Returns the full sum when it is below ``lim``, else a value >= ``lim``.
     """
     d = X.shape[1]
+    half = (d // g // 2) * g
     t = 0.0
-    k0 = 0
-    step = 8 * g
-    while k0 < d:
-        k1 = min(d, k0 + step)
-        if g == 1:
-            for k in range(k0, k1):
-                t += abs(X[i, k] - X[s, k])
-        else:
-            for a in range(k0, k1, g):
-                q = 0.0
-                for k in range(a, a + g):
-                    u = X[i, k] - X[s, k]
-                    q += u * u
-                t += np.sqrt(q)
+    if g == 1:
+        for k in range(half):
+            t += abs(X[i, k] - X[s, k])
         if t >= lim:
             return t
-        k0 = k1
+        for k in range(half, d):
+            t += abs(X[i, k] - X[s, k])
+        return t
+    for a in range(0, half, g):
+        q = 0.0
+        for k in range(a, a + g):
+            u = X[i, k] - X[s, k]
+            q += u * u
+        t += np.sqrt(q)
+    if t >= lim:
+        return t
+    for a in range(half, d, g):
+        q = 0.0
+        for k in range(a, a + g):
+            u = X[i, k] - X[s, k]
+            q += u * u
+        t += np.sqrt(q)
     return t
 
 
-def _fps_loop_py(X, g, first, second, max_k, eps, block):
-    n = X.shape[0]
-    dim = X.shape[1]
+@nb.njit(cache=True, inline="always", fastmath=_FAST)
+def _block_dist(XT, lo, m, srow, g, acc, q):
+    """acc[:m] = eq. (1) sums (not yet divided) between rows lo..lo+m of XT (D, N) and srow (D,).
+
+    The loops run over the rows innermost, so they vectorise for any D.
+    """
+    dim = XT.shape[0]
+    for t in range(m):
+        acc[t] = 0.0
+    if g == 1:
+        for k in range(dim):
+            sk = srow[k]
+            for t in range(m):
+                acc[t] += abs(XT[k, lo + t] - sk)
+    else:
+        for a in range(0, dim, g):
+            for t in range(m):
+                q[t] = 0.0
+            for k in range(a, a + g):
+                sk = srow[k]
+                for t in range(m):
+                    u = XT[k, lo + t] - sk
+                    q[t] += u * u
+            for t in range(m):
+                acc[t] += np.sqrt(q[t])
+
+
+@nb.njit(cache=True, inline="always", fastmath=_FAST)
+def _vec_dist(u, C, b, g):
+    """Eq. (1) between the vector u (D,) and row b of C."""
+    d = u.shape[0]
+    t = 0.0
+    if g == 1:
+        for k in range(d):
+            t += abs(u[k] - C[b, k])
+    else:
+        for a in range(0, d, g):
+            q = 0.0
+            for k in range(a, a + g):
+                w = u[k] - C[b, k]
+                q += w * w
+            t += np.sqrt(q)
+    return t / (d // g)
+
+
+def _fps_loop_py(X, XT, g, first, second, max_k, eps, block):
+    dim, n = XT.shape
     n_par = dim // g
     order = np.empty(max_k, np.int64)
     ins = np.empty(max_k)
@@ -243,17 +298,21 @@ def _fps_loop_py(X, g, first, second, max_k, eps, block):
     R = np.zeros(nbk)
     bval = np.full(nbk, np.inf)
     bidx = np.empty(nbk, np.int64)
+    btest = np.ones(nbk, np.bool_)
     for b in nb.prange(nbk):
         lo = b * block
         hi = min(n, lo + block)
+        for q in range(dim):
+            acc = 0.0
+            for i in range(lo, hi):
+                acc += XT[q, i]
+            C[b, q] = acc / (hi - lo)
+        r = 0.0
+        row = np.empty(dim)
         for i in range(lo, hi):
             for q in range(dim):
-                C[b, q] += X[i, q]
-        for q in range(dim):
-            C[b, q] /= hi - lo
-        r = 0.0
-        for i in range(lo, hi):
-            d = _dist(X, i, C, b, g)
+                row[q] = XT[q, i]
+            d = _vec_dist(row, C, b, g)
             if d > r:
                 r = d
         R[b] = r
@@ -263,6 +322,7 @@ def _fps_loop_py(X, g, first, second, max_k, eps, block):
     cbest = np.empty(n_chunks, np.int64)
     cval = np.empty(n_chunks)
     meas = np.zeros(n_chunks, np.int64)
+    srow = np.empty(dim)
     k = 0
     s = first
     sd = np.inf
@@ -270,55 +330,88 @@ def _fps_loop_py(X, g, first, second, max_k, eps, block):
     while True:
         order[k] = s
         ins[k] = sd
+        for q in range(dim):
+            srow[q] = XT[q, s]
         for c in nb.prange(n_chunks):
             cb = -1
             cv = -np.inf
             cnt = 0
-            # per block: distances from s to the members its rows are assigned to, computed on demand
+            acc = np.empty(block)
+            qb = np.empty(block)
+            todo = np.empty(block, np.int64)
+            # distances from s to the members the rows are assigned to, computed on demand
+            # and cached (direct-mapped by member index)
             memo_m = np.empty(block, np.int64)
             memo_d = np.empty(block)
             for b in range(c * bpc, min(nbk, (c + 1) * bpc)):
                 # no row of block b can come closer to s than d(centre, s) - radius
-                if (_dist(X, s, C, b, g) - R[b]) * (1.0 - 1e-12) - 1e-12 > bval[b]:
+                if (_vec_dist(srow, C, b, g) - R[b]) * (1.0 - 1e-12) - 1e-12 > bval[b]:
                     if bval[b] > cv:
                         cv = bval[b]
                         cb = bidx[b]
                     continue
                 lo = b * block
-                hi = min(n, lo + block)
-                bi = -1
-                bv = -np.inf
-                nm = 0
-                for i in range(lo, hi):
+                m = min(n, lo + block) - lo
+                # rows that may come closer: not yet in Lambda and not ruled out by
+                # d(i, s) >= d(c_i, s) - d(i, c_i) with c_i the row's nearest member
+                # (the test is dropped for blocks where it rarely helps, re-tried every 16 rounds)
+                test = k > 0 and (btest[b] or (k + b) % 16 == 0)
+                nt = 0
+                n_alive = 0
+                nmiss = 0
+                if test:
+                    for j in range(block):
+                        memo_m[j] = -1
+                for t in range(m):
+                    i = lo + t
                     mi = mind[i]
                     if i == s:
                         mind[i] = -1.0
-                        mi = -1.0
-                        skip = True
-                    else:
-                        skip = mi < 0.0
-                    if not skip and k > 0:
+                        continue
+                    if mi < 0.0:
+                        continue
+                    n_alive += 1
+                    if test:
                         a = assign[i]
-                        j = 0
-                        while j < nm and memo_m[j] != a:
-                            j += 1
-                        if j == nm:
-                            memo_m[nm] = a
-                            memo_d[nm] = _dist(X, order[a], X, s, g)
-                            nm += 1
-                        skip = memo_d[j] >= 2.0 * mi
-                    if not skip:
-                        t = _dist_below(X, i, s, g, mi * n_par)
-                        cnt += 1
-                        if t < mi * n_par:
-                            d = t / n_par
+                        j = a % block
+                        if memo_m[j] != a:
+                            memo_m[j] = a
+                            memo_d[j] = _dist(X, order[a], X, s, g)
+                            nmiss += 1
+                        if memo_d[j] >= 2.0 * mi:
+                            continue
+                    todo[nt] = t
+                    nt += 1
+                if test:
+                    # rough costs in vectorised row-distances: a scalar distance counts 3
+                    cost = 3 * nmiss + (m if 4 * nt >= m else 2 * nt)
+                    btest[b] = cost < m
+                cnt += nt
+                if 4 * nt >= m:  # many rows: one vectorised pass over the block
+                    _block_dist(XT, lo, m, srow, g, acc, qb)
+                    for u in range(nt):
+                        t = todo[u]
+                        d = acc[t] / n_par
+                        if d < mind[lo + t]:
+                            mind[lo + t] = d
+                            assign[lo + t] = k
+                else:
+                    for u in range(nt):
+                        i = lo + todo[u]
+                        mi = mind[i]
+                        lim = mi * n_par
+                        tt = _dist_below(X, i, s, g, lim)
+                        if tt < lim:
+                            d = tt / n_par
                             if d < mi:
                                 mind[i] = d
                                 assign[i] = k
-                                mi = d
-                    if mi > bv:
-                        bv = mi
-                        bi = i
+                bi = -1
+                bv = -np.inf
+                for t in range(m):
+                    if mind[lo + t] > bv:
+                        bv = mind[lo + t]
+                        bi = lo + t
                 bval[b] = bv
                 bidx[b] = bi
                 if bv > cv:
@@ -474,13 +567,15 @@ def low_dispersion_sample(X: np.ndarray, *, group: int = 1, epsilon: float = 0.0
         i, j, _, stats = farthest_pair(X, group, exact=(farthest == "exact"))
     t1 = time.perf_counter()
     # distances do not depend on the order of the parameters; putting the most
-    # variable first lets the partial sums of _dist_below stop early
+    # variable first lets the half-way check of _dist_below stop early
     Xg = X.reshape(n, -1, group)
     perm = np.argsort(-Xg.var(axis=0).sum(axis=1), kind="stable")
     X = np.ascontiguousarray(Xg[:, perm, :].reshape(n, -1))
+    # the block kernel works on the transposed features (D, N): its loops run over rows innermost
+    XT = np.ascontiguousarray(X.T)
     k = n if max_samples is None else min(n, int(max_samples))
     loop = _fps_loop_par if X.size >= _PARALLEL_MIN_WORK else _fps_loop_serial
-    order, ins, disp, stop, meas = loop(X, group, i, j, k, float(epsilon), _BLOCK)
+    order, ins, disp, stop, meas = loop(X, XT, group, i, j, k, float(epsilon), _BLOCK)
     t2 = time.perf_counter()
     reason = {0: "max_samples", 1: "epsilon", 2: "exhausted"}[int(stop)]
     if reason == "max_samples" and k == n:
