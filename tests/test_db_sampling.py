@@ -152,3 +152,20 @@ def test_bad_input():
     r = low_dispersion_sample(np.zeros((1, 21)))
     assert list(r.order) == [0] and r.dispersion == 0.0
     assert len(low_dispersion_sample(np.zeros((0, 21))).order) == 0
+
+
+@pytest.mark.parametrize("g", [1, 3])
+def test_parallel_kernel_and_block_pruning_match_brute_force(monkeypatch, g):
+    """A random walk (like a recording: neighbouring rows close) exercises block skipping."""
+    import dbtools.sampling as S
+
+    rng = np.random.default_rng(10 + g)
+    X = np.cumsum(rng.normal(size=(1500, 7 * g)), axis=0)
+    D = _dmat(X, g)
+    bo, bd = _brute_fps(D, 0.0, 400)
+    serial = S.low_dispersion_sample(X, group=g, max_samples=400)
+    monkeypatch.setattr(S, "_PARALLEL_MIN_WORK", 0)
+    par = S.low_dispersion_sample(X, group=g, max_samples=400)
+    assert list(serial.order) == bo and list(par.order) == bo
+    assert par.dispersion == pytest.approx(bd, rel=1e-12) and serial.dispersion == pytest.approx(bd, rel=1e-12)
+    assert par.distances_measured < 1500 * 400  # the pruning did skip rows
