@@ -64,10 +64,12 @@ def main() -> int:
         r = ann.annotate(d, ang)
         dt = (time.perf_counter() - t0) * 1e3
         rows.append({"frame": f.stem, "ok": r.ok, "flags": r.flags, "residual_mm": r.residual_mm,
-                     "coverage": r.coverage, "explained": r.explained, "n_points": r.n_points,
+                     "coverage": r.coverage, "explained": r.explained, "explained_wide": r.explained_wide,
+                     "outside": r.outside, "tip_out_mm": r.tip_out_mm, "n_points": r.n_points,
                      "init": r.init, "ms": dt, "wrist_mm": r.pose[3:6].tolist()})
         print(f"frame {f.stem:>4s}: {'converged' if r.ok else 'FLAGGED ' + r.message:28s} residual "
-              f"{r.residual_mm:5.2f} mm, coverage {r.coverage:.2f}, explained {r.explained:.2f}, "
+              f"{r.residual_mm:5.2f} mm, coverage {r.coverage:.2f}, explained {r.explained:.2f}, outside "
+              f"{r.outside:.3f}, tips out {r.tip_out_mm:4.1f} mm, "
               f"{r.n_points} points, init {r.init}, {dt:.0f} ms")
         dm = d.astype(np.float32) * 0.125
         base = depth_to_bgr(dm)

@@ -13,6 +13,7 @@ from dbtools.annotate.render import render_mask
 from dbtools.annotate.runner import Annotator, annotate_frames, write_previews
 from dbtools.annotate.table import (
     REQUIRED_COLUMNS,
+    SCHEMA_VERSION,
     camera_positions,
     decode_mask,
     read_annotations,
@@ -52,7 +53,7 @@ def test_sequence_rows_round_trip_and_flags(tmp_path):
     rows = annotate_frames(frames, lambda fr, i: (pose[6:], False), ann)
     path = write_annotations(tmp_path / "annotations.parquet", rows, {"test": True})
     table, meta = read_annotations(path)
-    assert meta["test"] is True and meta["schema_version"] == 1
+    assert meta["test"] is True and meta["schema_version"] == SCHEMA_VERSION == 2
     assert list(table.columns) == list(REQUIRED_COLUMNS)
     assert table["ok"].tolist() == [True, True, True, False]
     assert table["status"].iloc[3] == "no_hand"

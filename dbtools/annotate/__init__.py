@@ -3,7 +3,9 @@
 Modules: ``surface`` (the capsule model's surface: samples with normals,
 analytic distance), ``init`` (initial wrist poses from the silhouette),
 ``fit`` (``HandFitter``: point cloud, point-to-plane ICP with a Tukey kernel,
-forearm cut, scoring, quality flags), ``refine`` (bounded finger-angle
+forearm cut, scoring, tracking with a fallback to the initial search,
+quality flags), ``quality`` (silhouette checks that catch flipped and
+rotated fits), ``refine`` (bounded finger-angle
 refinement), ``render`` (model masks, keypoint projections), ``overlay``
 (preview images), ``table`` (``annotations.parquet``), ``runner``
 (``Annotator``, ``annotate_frames``, ``write_previews``).
@@ -20,7 +22,8 @@ frame_seq             int64  the camera's sequence number
 frame_time_ns         int64  frame capture time, host monotonic clock
 ok                    bool   True when no flag is set (the frame is usable ground truth)
 flags                 int64  bit set of ``fit.FLAG_*``: 1 no_hand, 2 few_points, 4 high_residual,
-                             8 low_coverage, 16 low_explained, 32 no_angles, 64 aligned_excluded
+                             8 low_coverage, 16 low_explained, 32 no_angles, 64 aligned_excluded,
+                             128 implausible (model outside the silhouette: flipped/rotated fit)
 status                str    "ok" or the comma-separated flag names
 w_rx, w_ry, w_rz      f64    wrist rotation (rotation vector, rad), hand frame -> camera
 w_tx, w_ty, w_tz      f64    wrist joint position in the camera frame, mm
@@ -31,6 +34,11 @@ i_<point>_<u|v>       f64    their projections into the color image, px
 residual_mm           f64    RMS data-to-model distance of the hand points within 20 mm
 coverage              f64    fraction of the visible model surface agreeing with the depth
 explained             f64    fraction of the hand points within 10 mm of the model
+explained_wide        f64    the same for all points ahead of the wrist within 330 mm (a fit on the
+                             forearm leaves the forearm's far part unexplained)
+outside               f64    fraction of the visible model surface over free space outside the
+                             segmented silhouette (``quality``)
+tip_out_mm            f64    largest distance (mm) of a model fingertip outside the silhouette
 n_points              int64  depth points used for the fit (ahead of the wrist, near the hand)
 init                  str    segmenter and initialisation of the chosen fit ("previous", "end0-palm+0", ...)
 fit_ms                f64    wall time of the fit

@@ -7,24 +7,34 @@
 2. the hand point cloud: the silhouette's pixels back-projected with the
    intrinsics (mm), thinned to at most ``max_points`` (zero depth is no reading
    and never becomes a point);
-3. initial poses: the previous frame's fitted pose when given, else hypotheses
-   from the silhouette (``dbtools.annotate.init``: palm centre from the
-   inscribed circle and depth, orientation from principal axes, both palm
-   facings, both ends of the arm blob, a few in-plane angles);
-4. coarse-to-fine point-to-plane ICP (open3d ``registration_icp`` with
+3. tracking: the previous frame's fitted pose, when given, initialises the
+   ICP; when that fit scores below ``retry_score`` or is flagged (including
+   ``implausible``), the initial search runs as well and the better one is
+   kept (a search result far from the track must be clearly better);
+4. the initial search: hypotheses from the silhouette
+   (``dbtools.annotate.init``: palm centre from the inscribed circle and
+   depth, orientation from principal axes, both palm facings, both ends of
+   the arm blob, a few in-plane angles);
+5. coarse-to-fine point-to-plane ICP (open3d ``registration_icp`` with
    ``TransformationEstimationPointToPlane(TukeyLoss)``) from the data to the
    model surface of that frame's joint angles.  Before every stage the data is
    re-selected in the current hand frame: points behind the wrist line (the
    forearm) and beyond ``crop_mm`` from the wrist are dropped, and the model
    target keeps only the surface facing the camera;
-5. scoring: ``coverage`` (fraction of the visible model surface whose depth
-   agrees with the observed depth, free space violations counting against,
-   missing depth and occlusion not counting) times ``explained`` (fraction of
-   the silhouette's points within ``inlier_mm`` of the model); the best
-   hypothesis wins;
-6. optional bounded refinement of a few joint angles around the glove's
+6. scoring: ``coverage`` (fraction of the visible model surface whose depth
+   agrees with the observed depth; model surface in front of farther depth,
+   or over no reading outside the silhouette, counts against; missing depth
+   on the hand and occlusion do not count) times ``explained_wide`` (fraction
+   of the points ahead of the wrist within ``wide_mm`` that lie within
+   ``inlier_mm`` of the model); candidates of one frame are ranked
+   plausible-first, then by that score weighted by the share of the frame's
+   cloud they explain (``support``);
+7. optional bounded refinement of a few joint angles around the glove's
    values (``dbtools.annotate.refine``);
-7. quality flags (``FLAG_*``) from the residual, coverage and point count.
+8. quality flags (``FLAG_*``) from the residual, coverage, point count and the
+   silhouette checks of ``dbtools.annotate.quality`` (``implausible``: the
+   model's surface or fingertips leave the silhouette, or the arm leaves the
+   image ahead of the hand).
 
 All lengths are millimetres, camera optical frame.
 """
@@ -32,99 +42,37 @@ All lengths are millimetres, camera optical frame.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 import open3d as o3d
 from scipy.spatial.transform import Rotation
 
 from dbtools.annotate.init import initial_hypotheses
-from dbtools.annotate.surface import HandSurface
+from dbtools.annotate.quality import SilhouetteMap, free_space, tip_distances_mm
+from dbtools.annotate.result import (  # noqa: F401  (re-exported: the fit's public names)
+    EXCLUDE_FLAGS,
+    FLAG_ALIGNED_EXCLUDED,
+    FLAG_FEW_POINTS,
+    FLAG_HIGH_RESIDUAL,
+    FLAG_IMPLAUSIBLE,
+    FLAG_LOW_COVERAGE,
+    FLAG_LOW_EXPLAINED,
+    FLAG_NAMES,
+    FLAG_NO_ANGLES,
+    FLAG_NO_HAND,
+    FitParams,
+    FitResult,
+    flag_names,
+    rank,
+)
+from dbtools.annotate.surface import HandSurface, palm_sample_count
 from dbtools.camera import Intrinsics
 from dbtools.fk import wrist_matrix
 from dbtools.handmodel import DEFAULT_MODEL, N_ANGLES, N_POSE, HandModel
 from dbtools.silhouette import SegmentationError, nearest_silhouette
 
 _reg = o3d.pipelines.registration
-
-FLAG_NO_HAND = 1  # segmentation found no hand (no fit)
-FLAG_FEW_POINTS = 2  # too few depth points on the hand
-FLAG_HIGH_RESIDUAL = 4  # data-to-model residual above max_residual_mm
-FLAG_LOW_COVERAGE = 8  # the model's visible surface disagrees with the depth
-FLAG_LOW_EXPLAINED = 16  # too few silhouette points explained by the model
-FLAG_NO_ANGLES = 32  # no (finite) joint angles for this frame
-FLAG_ALIGNED_EXCLUDED = 64  # the aligned glove row is unusable (glove gap, outside glove)
-FLAG_NAMES = {FLAG_NO_HAND: "no_hand", FLAG_FEW_POINTS: "few_points", FLAG_HIGH_RESIDUAL: "high_residual",
-              FLAG_LOW_COVERAGE: "low_coverage", FLAG_LOW_EXPLAINED: "low_explained",
-              FLAG_NO_ANGLES: "no_angles", FLAG_ALIGNED_EXCLUDED: "aligned_excluded"}
-#: every flag makes the frame a failed fit, excluded from database builds by default
-EXCLUDE_FLAGS = sum(FLAG_NAMES)
-
-
-def flag_names(flags: int) -> list[str]:
-    """The names of the bits set in ``flags``."""
-    return [n for b, n in FLAG_NAMES.items() if int(flags) & b]
-
-
-@dataclass(frozen=True)
-class FitParams:
-    """Settings of the fit (lengths in mm).
-
-    ``stages`` are (max correspondence distance, Tukey k) of the coarse-to-fine
-    ICP; ``refine`` names the joint angles refined around the glove's values
-    (empty: no refinement), within +-``refine_bound_deg``.
-    """
-
-    tau_m: float = 0.15
-    seg_stride: int = 2
-    max_points: int = 1200
-    spacing_mm: float = 4.0
-    crop_mm: float = 215.0
-    wrist_cut_mm: float = -12.0
-    stages: tuple[tuple[float, float], ...] = ((40.0, 25.0), (20.0, 12.0), (10.0, 6.0))
-    icp_iterations: int = 12
-    inlier_mm: float = 10.0
-    agree_mm: float = 15.0
-    max_residual_mm: float = 7.0
-    min_coverage: float = 0.7
-    min_explained: float = 0.6
-    min_points: int = 120
-    retry_score: float = 0.6
-    inplane_deg: tuple[float, ...] = (-30.0, 0.0, 30.0)
-    refine: tuple[str, ...] = ()
-    refine_bound_deg: float = 15.0
-
-
-@dataclass
-class FitResult:
-    """The fit of one frame.  ``pose`` (27,) is NaN when no fit was possible.
-
-    ``joints`` (20, 3) mm camera frame; ``residual_mm`` RMS data-to-model distance of the
-    points within 2 x inlier_mm; ``coverage``, ``explained`` in 0..1; ``flags`` bit set of
-    ``FLAG_*``; ``message`` says why a frame failed; ``timings_ms`` per stage.
-    """
-
-    pose: np.ndarray
-    joints: np.ndarray
-    residual_mm: float = float("nan")
-    coverage: float = 0.0
-    explained: float = 0.0
-    n_points: int = 0
-    flags: int = 0
-    message: str = ""
-    hypotheses: int = 0
-    init: str = ""
-    mask: np.ndarray | None = None
-    timings_ms: dict = field(default_factory=dict)
-
-    @property
-    def ok(self) -> bool:
-        return (self.flags & EXCLUDE_FLAGS) == 0
-
-    @property
-    def score(self) -> float:
-        return self.coverage * self.explained
-
 
 def _as_mm(depth: np.ndarray, depth_scale_mm: float | None) -> np.ndarray:
     d = np.asarray(depth)
@@ -168,10 +116,10 @@ class HandFitter:
     """
 
     def __init__(self, intrinsics: Intrinsics, model: HandModel = DEFAULT_MODEL,
-                 params: FitParams = FitParams(), depth_scale_mm: float | None = None) -> None:
+                 params: FitParams | None = None, depth_scale_mm: float | None = None) -> None:
         self.intrinsics = intrinsics
         self.model = model
-        self.params = params
+        self.params = params if params is not None else FitParams()
         self.depth_scale_mm = depth_scale_mm
 
     # ------------------------------------------------------------------ public
@@ -204,12 +152,19 @@ class HandFitter:
             raise ValueError(f"depth is {d.shape[1]}x{d.shape[0]} but the intrinsics are "
                              f"{intr.width}x{intr.height}")
         try:
-            m = self._segment(d) if mask is None else (np.asarray(mask) > 0).astype(np.uint8)
+            if mask is None:
+                small = self._segment_small(d)
+                m = self._upsample(small, d.shape)
+                sil = SilhouetteMap(small, max(1, int(p.seg_stride)), d.shape)
+            else:
+                m = (np.asarray(mask) > 0).astype(np.uint8)
+                if m.shape != d.shape:
+                    raise ValueError(f"mask is {m.shape[1]}x{m.shape[0]} but the depth is "
+                                     f"{d.shape[1]}x{d.shape[0]}")
+                sil = SilhouetteMap.from_full(m, max(1, int(p.seg_stride)))
         except SegmentationError as e:
             nan.flags, nan.message = FLAG_NO_HAND, f"no hand: {e}"
             return nan
-        if m.shape != d.shape:
-            raise ValueError(f"mask is {m.shape[1]}x{m.shape[0]} but the depth is {d.shape[1]}x{d.shape[0]}")
         m = m & (d > 0)
         cloud = self._cloud(d, m, strided=mask is None)
         tm["segment"] = (time.perf_counter() - t0) * 1e3
@@ -220,24 +175,16 @@ class HandFitter:
         surf = HandSurface.from_angles(ang, self.model)
         pts, nrm, _ = surf.sample(p.spacing_mm)
         t1 = time.perf_counter()
-        best = None
+        ctx = (surf, pts, nrm, cloud, d, sil)
+        tracked = None
         if prev is not None and np.all(np.isfinite(prev[:6])):
             w = self._icp(cloud, pts, nrm, wrist_matrix(prev))
-            best = self._score(w, surf, pts, nrm, cloud, d, "previous")
-            best.hypotheses = 1
-        if best is None or best.score < p.retry_score:
-            hyps = initial_hypotheses(d, m, intr, self.model, p.inplane_deg)
-            n_tried = best.hypotheses if best is not None else 0
-            for name, w0 in hyps:
-                w = self._icp(cloud, pts, nrm, w0, stages=p.stages[:2])
-                r = self._score(w, surf, pts, nrm, cloud, d, name)
-                n_tried += 1
-                if best is None or r.score > best.score:
-                    best = r
-            if best is not None and best.init != "previous":
-                w = self._icp(cloud, pts, nrm, wrist_matrix(best.pose), stages=p.stages[-1:])
-                best = self._score(w, surf, pts, nrm, cloud, d, best.init)
-            best.hypotheses = n_tried
+            tracked = self._score(w, *ctx, "previous")
+            tracked.flags = self._flags(tracked)
+            tracked.hypotheses = 1
+        best = tracked
+        if tracked is None or tracked.score < p.retry_score or tracked.flags:
+            best = self._search(ctx, m, tracked, prev)
         tm["icp"] = (time.perf_counter() - t1) * 1e3
         if p.refine:
             from dbtools.annotate.refine import refine_angles
@@ -248,30 +195,100 @@ class HandFitter:
                                  np.deg2rad(p.refine_bound_deg))
             surf2 = HandSurface.from_angles(pose[6:], self.model)
             pts2, nrm2, _ = surf2.sample(p.spacing_mm)
-            r = self._score(wrist_matrix(pose), surf2, pts2, nrm2, cloud, d, best.init, angles=pose[6:])
+            r = self._score(wrist_matrix(pose), surf2, pts2, nrm2, cloud, d, sil, best.init, angles=pose[6:])
             r.hypotheses = best.hypotheses
-            if r.score >= best.score - 0.02:
+            r.flags = self._flags(r)
+            ref = max(r.support, best.support)
+            if rank(r, ref) >= rank(best, ref, -0.02):
                 best = r
             tm["refine"] = (time.perf_counter() - t2) * 1e3
         best.mask = m
-        best.flags |= self._flags(best)
+        best.flags = self._flags(best)
         if best.flags:
             best.message = "; ".join(flag_names(best.flags))
         tm["total"] = (time.perf_counter() - t0) * 1e3
         best.timings_ms = tm
         return best
 
+    def evaluate(self, depth: np.ndarray, pose: np.ndarray, mask: np.ndarray | None = None) -> FitResult:
+        """Score and flag a given pose (27,) on a frame without fitting it (checks annotations,
+        e.g. a pose from another tool).  Same scores and flags as ``fit``'s result."""
+        d = _as_mm(depth, self.depth_scale_mm)
+        pose = np.asarray(pose, dtype=np.float64)
+        try:
+            if mask is None:
+                small = self._segment_small(d)
+                m = self._upsample(small, d.shape)
+                sil = SilhouetteMap(small, max(1, int(self.params.seg_stride)), d.shape)
+            else:
+                m = (np.asarray(mask) > 0).astype(np.uint8)
+                sil = SilhouetteMap.from_full(m, max(1, int(self.params.seg_stride)))
+        except SegmentationError as e:
+            return FitResult(np.full(N_POSE, np.nan), np.full((20, 3), np.nan), flags=FLAG_NO_HAND,
+                             message=f"no hand: {e}")
+        cloud = self._cloud(d, m & (d > 0), strided=mask is None)
+        surf = HandSurface.from_angles(pose[6:], self.model)
+        pts, nrm, _ = surf.sample(self.params.spacing_mm)
+        r = self._score(wrist_matrix(pose), surf, pts, nrm, cloud, d, sil, "given")
+        r.flags = self._flags(r)
+        r.message = "; ".join(flag_names(r.flags))
+        return r
+
+    def _search(self, ctx, m: np.ndarray, tracked: FitResult | None, prev: np.ndarray | None) -> FitResult:
+        """The initial search (hypotheses from the silhouette), arbitrated against the tracked fit."""
+        p = self.params
+        surf, pts, nrm, cloud, d, sil = ctx
+        hyps = initial_hypotheses(d, m, self.intrinsics, self.model, p.inplane_deg)
+        cands = []
+        for name, w0 in hyps:
+            w = self._icp(cloud, pts, nrm, w0, stages=p.stages[:2])
+            r = self._score(w, *ctx, name)
+            r.flags = self._flags(r)
+            cands.append(r)
+        n_tried = len(hyps) + (tracked is not None)
+        ref = max([c.support for c in cands] + ([tracked.support] if tracked is not None else []), default=0.0)
+        found = max(cands, key=lambda c: rank(c, ref)) if cands else None
+        if found is not None:
+            w = self._icp(cloud, pts, nrm, wrist_matrix(found.pose), stages=p.stages[-1:])
+            found = self._score(w, *ctx, found.init)
+            found.flags = self._flags(found)
+            ref = max(ref, found.support)
+        best = found
+        if tracked is not None:
+            if found is None:
+                best = tracked
+            else:
+                margin = 0.0
+                jump = float(np.linalg.norm(found.pose[3:6] - prev[3:6]))
+                if not tracked.flags & FLAG_IMPLAUSIBLE and jump > p.jump_mm:
+                    # a jump away from the track must be clearly better, the more so the farther
+                    margin = p.jump_margin * min(jump / p.jump_mm, 3.0)
+                best = found if rank(found, ref) > rank(tracked, ref, margin) else tracked
+        if best is None:  # no hypothesis at all (a degenerate silhouette)
+            best = FitResult(np.full(N_POSE, np.nan), np.full((20, 3), np.nan), flags=FLAG_NO_HAND,
+                             message="no initial pose from the silhouette")
+        best.hypotheses = n_tried
+        return best
+
     # ------------------------------------------------------------------ steps
-    def _segment(self, d: np.ndarray) -> np.ndarray:
-        """The nearest silhouette (uint8 0/1, full size), computed every ``seg_stride`` pixels."""
+    def _segment_small(self, d: np.ndarray) -> np.ndarray:
+        """The nearest silhouette (uint8 0/1) of the depth sampled every ``seg_stride`` pixels."""
         k = max(1, int(self.params.seg_stride))
-        small = nearest_silhouette(d[::k, ::k] * 1e-3, self.params.tau_m, fill_holes=False,
-                                   min_pixels=max(1, 30 // (k * k)))
+        return nearest_silhouette(d[::k, ::k] * 1e-3, self.params.tau_m, fill_holes=False,
+                                  min_pixels=max(1, 30 // (k * k)))
+
+    def _upsample(self, small: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+        """A strided mask back on the full grid (only the sampled pixels set)."""
+        k = max(1, int(self.params.seg_stride))
         if k == 1:
             return small
-        out = np.zeros(d.shape, np.uint8)
+        out = np.zeros(shape, np.uint8)
         out[::k, ::k] = small
         return out
+
+    def _segment(self, d: np.ndarray) -> np.ndarray:
+        """The nearest silhouette (uint8 0/1, full size), computed every ``seg_stride`` pixels."""
+        return self._upsample(self._segment_small(d), d.shape)
 
     def _cloud(self, d: np.ndarray, m: np.ndarray, strided: bool) -> np.ndarray:
         """Back-projected mask pixels (N, 3) mm, thinned on a pixel grid to <= max_points."""
@@ -320,19 +337,30 @@ class HandFitter:
         return wrist
 
     def _score(self, wrist: np.ndarray, surf: HandSurface, pts: np.ndarray, nrm: np.ndarray,
-               cloud: np.ndarray, d: np.ndarray, init: str, angles: np.ndarray | None = None) -> FitResult:
+               cloud: np.ndarray, d: np.ndarray, sil: SilhouetteMap, init: str,
+               angles: np.ndarray | None = None) -> FitResult:
         p = self.params
         intr = self.intrinsics
-        sel = self._select(cloud, wrist)
-        q = (cloud[sel] - wrist[:3, 3]) @ wrist[:3, :3]
-        dist = np.abs(surf.distance(q)) if len(q) else np.zeros(0)
+        if sil.border is None:
+            sil.border = sil.border_points(d, intr)
+        border = sil.border
+        q = (cloud - wrist[:3, 3]) @ wrist[:3, :3]
+        r2 = (q * q).sum(1)
+        ahead = q[:, 1] > p.wrist_cut_mm
+        wide = ahead & (r2 < p.wide_mm**2)
+        sel = wide & (r2 < p.crop_mm**2)
+        dist_w = np.abs(surf.distance(q[wide])) if wide.any() else np.zeros(0)
+        dist = dist_w[sel[wide]]
         explained = float(np.mean(dist < p.inlier_mm)) if len(dist) else 0.0
+        explained_wide = float(np.mean(dist_w < p.inlier_mm)) if len(dist_w) else 0.0
+        support = float(np.sum(dist_w < p.inlier_mm) / max(1, len(cloud)))
         near = dist[dist < 2 * p.inlier_mm]
         residual = float(np.sqrt(np.mean(near**2))) if len(near) else float("inf")
-        # model -> data: visible model surface against the observed depth
+        # model -> data: visible model surface against the observed depth and silhouette
         vis = self._visible(pts, nrm, wrist)
+        palm = np.arange(len(pts))[vis] < palm_sample_count(surf.model, p.spacing_mm)
         pc = pts[vis] @ wrist[:3, :3].T + wrist[:3, 3]
-        coverage = 0.0
+        coverage, coverage_palm, outside = 0.0, 0.0, 1.0
         if len(pc):
             uv = intr.project(pc)
             u = np.round(uv[:, 0]).astype(int)
@@ -341,14 +369,26 @@ class HandFitter:
             obs = np.zeros(len(pc))
             obs[inside] = d[v[inside], u[inside]]
             diff = obs - pc[:, 2]
+            free = free_space(sil.distance_px(uv), pc[:, 2], obs, intr, p.free_tol_mm, p.agree_mm)
             good = (obs > 0) & (np.abs(diff) < p.agree_mm)
-            bad = ((obs > 0) & (diff > p.agree_mm)) | ~inside  # model floats in free space / off image
+            # model floats in front of farther depth, over nothing outside the silhouette, off image
+            bad = ((obs > 0) & (diff > p.agree_mm)) | ~inside | (free & ~good)
             n = good.sum() + bad.sum()
             coverage = float(good.sum() / n) if n else 0.0
+            n_palm = good[palm].sum() + bad[palm].sum()
+            coverage_palm = float(good[palm].sum() / n_palm) if n_palm else 0.0
+            outside = float(np.mean(free | ~inside))
         pose = pose_from_matrix(wrist, surf.angles if angles is None else angles)
         joints = surf.joints @ wrist[:3, :3].T + wrist[:3, 3]
+        tips = tip_distances_mm(joints, sil, intr, d, p.agree_mm)
+        exit_ahead = 0.0
+        if len(border):
+            exit_ahead = float(np.mean(((border - wrist[:3, 3]) @ wrist[:3, :3])[:, 1] > p.wrist_cut_mm))
         return FitResult(pose=pose, joints=joints, residual_mm=residual, coverage=coverage,
-                         explained=explained, n_points=int(sel.sum()), init=init)
+                         explained=explained, explained_wide=explained_wide, coverage_palm=coverage_palm, support=support,
+                         outside=outside,
+                         tip_out_mm=float(np.max(tips)), exit_ahead=exit_ahead,
+                         n_points=int(sel.sum()), init=init)
 
     def _flags(self, r: FitResult) -> int:
         p = self.params
@@ -361,6 +401,8 @@ class HandFitter:
             f |= FLAG_LOW_COVERAGE
         if r.explained < p.min_explained:
             f |= FLAG_LOW_EXPLAINED
+        if r.outside > p.max_outside or not (r.tip_out_mm <= p.max_tip_out_mm) or r.exit_ahead > 0.5:
+            f |= FLAG_IMPLAUSIBLE
         return f
 
     def with_params(self, **kw) -> "HandFitter":

@@ -7,8 +7,10 @@ and chooses the segmentation:
   the forearm is in it and the fit cuts it in the hand frame;
 - ``"handseg"``: ``dbtools.handseg.HandExtractor`` (chamfer detection, Kalman
   tracking, region growing, wrist cut): whole frames with the body in view;
-- ``"auto"`` (default): handseg; when it finds no hand, or the fit on its mask
-  is flagged, the nearest silhouette is tried too and the better fit is kept.
+- ``"auto"`` (default): the nearest silhouette; when the fit on it is
+  flagged, handseg is tried too and the better fit is kept (so the cost of
+  handseg is paid only on frames where the nearest object is not just the
+  hand and forearm).
 
 ``annotate_frames`` runs it over frames (objects with ``depth``, and
 optionally ``color``, ``seq``, ``host_ns``) with per-frame joint angles and
@@ -26,6 +28,7 @@ import numpy as np
 
 from dbtools.annotate.fit import (
     FLAG_ALIGNED_EXCLUDED,
+    FLAG_IMPLAUSIBLE,
     FLAG_NO_ANGLES,
     FitParams,
     FitResult,
@@ -49,17 +52,21 @@ class Annotator:
     intrinsics : depth camera.
     model, params, depth_scale_mm : see ``HandFitter``.
     segmenter : one of ``SEGMENTERS``.
+    max_track_gap : frames the last plausible fit keeps initialising the next ones after
+        frames without one (flagged implausible, no hand); then the track is dropped.
     """
 
     def __init__(self, intrinsics: Intrinsics, model: HandModel = DEFAULT_MODEL,
                  params: FitParams | None = None, depth_scale_mm: float | None = None,
-                 segmenter: str = "auto") -> None:
+                 segmenter: str = "auto", max_track_gap: int = 5) -> None:
         if segmenter not in SEGMENTERS:
             raise ValueError(f"segmenter must be one of {', '.join(SEGMENTERS)}, got {segmenter!r}")
         self.fitter = HandFitter(intrinsics, model, params or FitParams(), depth_scale_mm)
         self.segmenter = segmenter
+        self.max_track_gap = int(max_track_gap)
         self._extractor = None
         self.prev: np.ndarray | None = None
+        self._gap = 0
 
     @property
     def intrinsics(self) -> Intrinsics:
@@ -68,6 +75,7 @@ class Annotator:
     def reset(self) -> None:
         """Forget the previous fit and the hand track."""
         self.prev = None
+        self._gap = 0
         if self._extractor is not None:
             self._extractor.reset()
 
@@ -82,22 +90,42 @@ class Annotator:
             return None
 
     def annotate(self, depth: np.ndarray, angles: np.ndarray, t_s: float | None = None) -> FitResult:
-        """Fit one frame; updates the tracking state."""
+        """Fit one frame; updates the tracking state.
+
+        ``auto`` fits on the nearest silhouette first (cheap; right whenever the
+        hand and its forearm are the nearest object) and runs handseg only when
+        that fit is flagged; the better of the two fits is kept.
+        """
         res = None
-        if self.segmenter in ("auto", "handseg"):
+        if self.segmenter in ("auto", "nearest"):
+            res = self.fitter.fit(depth, angles, self.prev)
+            res.init = f"nearest:{res.init}"
+        if self.segmenter == "handseg" or (self.segmenter == "auto" and not res.ok):
             m = self._handseg_mask(depth, t_s)
             if m is not None:
-                res = self.fitter.fit(depth, angles, self.prev, mask=m)
-                res.init = f"handseg:{res.init}"
-        if self.segmenter == "nearest" or (self.segmenter == "auto" and (res is None or not res.ok)):
-            alt = self.fitter.fit(depth, angles, self.prev)
-            if res is None or alt.ok or alt.score > res.score:
-                alt.init = f"nearest:{alt.init}"
-                res = alt
+                alt = self.fitter.fit(depth, angles, self.prev, mask=m)
+                alt.init = f"handseg:{alt.init}"
+                if res is None or _better(alt, res):
+                    res = alt
         if res is None:  # handseg only, and it found nothing
             res = self.fitter.fit(depth, angles, None, mask=np.zeros(np.shape(depth), np.uint8))
-        self.prev = res.pose if res.ok else None
+        self.track(res)
         return res
+
+    def track(self, res: FitResult) -> None:
+        """Update the track with a frame's fit: a plausible pose initialises the next frame; after
+        more than ``max_track_gap`` frames without one, the next frame searches from scratch."""
+        if np.all(np.isfinite(res.pose)) and not res.flags & FLAG_IMPLAUSIBLE:
+            self.prev, self._gap = res.pose, 0
+            return
+        self._gap += 1
+        if self._gap > self.max_track_gap:
+            self.prev = None
+
+
+def _better(a: FitResult, b: FitResult) -> bool:
+    """Whether fit ``a`` is better than ``b``: unflagged first, then plausible, then by score."""
+    return (a.ok, not a.flags & FLAG_IMPLAUSIBLE, a.score) > (b.ok, not b.flags & FLAG_IMPLAUSIBLE, b.score)
 
 
 def annotate_frames(frames: Iterable, angles_for: Callable[[object, int], tuple[np.ndarray | None, int]],
@@ -120,7 +148,7 @@ def annotate_frames(frames: Iterable, angles_for: Callable[[object, int], tuple[
         if ang is None or np.shape(ang) != (N_ANGLES,) or not np.all(np.isfinite(ang)):
             res = FitResult(np.full(N_POSE, np.nan), np.full((20, 3), np.nan), flags=FLAG_NO_ANGLES,
                             message="no joint angles for this frame")
-            annotator.prev = None
+            annotator.track(res)
         else:
             res = annotator.annotate(fr.depth, ang, t_s=t_ns * 1e-9)
         if excluded:

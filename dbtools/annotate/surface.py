@@ -95,6 +95,11 @@ def _palm_samples(model: HandModel, spacing: float) -> tuple[np.ndarray, np.ndar
     return np.vstack(pts), np.vstack(nrm)
 
 
+def palm_sample_count(model: HandModel, spacing: float) -> int:
+    """How many of ``HandSurface.sample(spacing)``'s points (they come first) lie on the palm."""
+    return len(_palm_samples(model, float(spacing))[0])
+
+
 @lru_cache(maxsize=4)
 def _ring_template(n_phi: int) -> np.ndarray:
     phi = np.linspace(0, 2 * np.pi, n_phi, endpoint=False)

@@ -18,7 +18,7 @@ from dbtools.camera import Intrinsics
 from dbtools.errors import DataError
 from dbtools.handmodel import ANGLE_DOF, POINT_NAMES
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 FILENAME = "annotations.parquet"
 WRIST_COLUMNS = ("w_rx", "w_ry", "w_rz", "w_tx", "w_ty", "w_tz")
 ANGLE_COLUMNS = tuple(f"a_{n}" for n in ANGLE_DOF)
@@ -26,7 +26,8 @@ CAMERA_COLUMNS = tuple(f"c_{n}_{c}" for n in POINT_NAMES for c in "xyz")
 DEPTH_UV_COLUMNS = tuple(f"d_{n}_{c}" for n in POINT_NAMES for c in "uv")
 COLOR_UV_COLUMNS = tuple(f"i_{n}_{c}" for n in POINT_NAMES for c in "uv")
 BASE_COLUMNS = ("frame_index", "frame_seq", "frame_time_ns", "ok", "flags", "status")
-QUALITY_COLUMNS = ("residual_mm", "coverage", "explained", "n_points", "init", "fit_ms")
+QUALITY_COLUMNS = ("residual_mm", "coverage", "explained", "explained_wide", "outside", "tip_out_mm",
+                   "n_points", "init", "fit_ms")
 REQUIRED_COLUMNS = (BASE_COLUMNS + WRIST_COLUMNS + ANGLE_COLUMNS + CAMERA_COLUMNS + DEPTH_UV_COLUMNS
                     + COLOR_UV_COLUMNS + QUALITY_COLUMNS + ("mask_png",))
 
@@ -70,7 +71,9 @@ def result_row(result: FitResult, frame_index: int, frame_seq: int, frame_time_n
     row.update(zip(DEPTH_UV_COLUMNS, map(float, duv.reshape(-1)), strict=False))
     row.update(zip(COLOR_UV_COLUMNS, map(float, cuv.reshape(-1)), strict=False))
     row.update({"residual_mm": float(result.residual_mm), "coverage": float(result.coverage),
-                "explained": float(result.explained), "n_points": int(result.n_points),
+                "explained": float(result.explained), "explained_wide": float(result.explained_wide),
+                "outside": float(result.outside), "tip_out_mm": float(result.tip_out_mm),
+                "n_points": int(result.n_points),
                 "init": result.init, "fit_ms": float(result.timings_ms.get("total", np.nan)),
                 "mask_png": encode_mask(model_mask)})
     return row

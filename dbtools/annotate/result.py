@@ -1,0 +1,134 @@
+"""Flags, settings and results of the annotation fit (``dbtools.annotate.fit``).
+
+``FLAG_*`` bits (every one makes a frame a failed fit, excluded from database
+builds by default), ``FitParams`` (all settings, lengths in mm), ``FitResult``
+(one frame's fit with its quality measures) and ``rank`` (how candidate fits
+of one frame are compared).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+FLAG_NO_HAND = 1  # segmentation found no hand (no fit)
+FLAG_FEW_POINTS = 2  # too few depth points on the hand
+FLAG_HIGH_RESIDUAL = 4  # data-to-model residual above max_residual_mm
+FLAG_LOW_COVERAGE = 8  # the model's visible surface disagrees with the depth
+FLAG_LOW_EXPLAINED = 16  # too few silhouette points explained by the model
+FLAG_NO_ANGLES = 32  # no (finite) joint angles for this frame
+FLAG_ALIGNED_EXCLUDED = 64  # the aligned glove row is unusable (glove gap, outside glove)
+FLAG_IMPLAUSIBLE = 128  # the model leaves the silhouette (flipped / rotated / on the forearm)
+FLAG_NAMES = {FLAG_NO_HAND: "no_hand", FLAG_FEW_POINTS: "few_points", FLAG_HIGH_RESIDUAL: "high_residual",
+              FLAG_LOW_COVERAGE: "low_coverage", FLAG_LOW_EXPLAINED: "low_explained",
+              FLAG_NO_ANGLES: "no_angles", FLAG_ALIGNED_EXCLUDED: "aligned_excluded",
+              FLAG_IMPLAUSIBLE: "implausible"}
+#: every flag makes the frame a failed fit, excluded from database builds by default
+EXCLUDE_FLAGS = sum(FLAG_NAMES)
+
+
+def flag_names(flags: int) -> list[str]:
+    """The names of the bits set in ``flags``."""
+    return [n for b, n in FLAG_NAMES.items() if int(flags) & b]
+
+
+@dataclass(frozen=True)
+class FitParams:
+    """Settings of the fit (lengths in mm).
+
+    ``stages`` are (max correspondence distance, Tukey k) of the coarse-to-fine
+    ICP; ``refine`` names the joint angles refined around the glove's values
+    (empty: no refinement), within +-``refine_bound_deg``.
+
+    Tracking: the fit from the previous frame's pose is kept unless it scores
+    below ``retry_score`` or is flagged; then the initial search runs too, and a
+    search result whose wrist is more than ``jump_mm`` from the previous pose
+    must score ``jump_margin`` better than the tracked fit (unless the tracked
+    fit is implausible).  Silhouette checks (``quality``): a model point more
+    than ``free_tol_mm`` outside the silhouette over free space is ``outside``;
+    more than ``max_outside`` of the visible surface outside, or a fingertip
+    more than ``max_tip_out_mm`` outside, flags the fit ``implausible``.
+    ``wide_mm`` is the radius (from the wrist) of the points that the model
+    must explain for the score (``explained_wide``), wider than ``crop_mm`` so
+    that a fit sitting on the forearm leaves the forearm's far part unexplained.
+    """
+
+    tau_m: float = 0.15
+    seg_stride: int = 2
+    max_points: int = 1200
+    spacing_mm: float = 4.0
+    crop_mm: float = 215.0
+    wide_mm: float = 330.0
+    wrist_cut_mm: float = -12.0
+    stages: tuple[tuple[float, float], ...] = ((40.0, 25.0), (20.0, 12.0), (10.0, 6.0))
+    icp_iterations: int = 12
+    inlier_mm: float = 10.0
+    agree_mm: float = 15.0
+    free_tol_mm: float = 6.0
+    max_residual_mm: float = 7.0
+    min_coverage: float = 0.7
+    min_explained: float = 0.6
+    max_outside: float = 0.15
+    max_tip_out_mm: float = 30.0
+    min_points: int = 120
+    retry_score: float = 0.6
+    jump_mm: float = 60.0
+    jump_margin: float = 0.1
+    inplane_deg: tuple[float, ...] = (-30.0, 0.0, 30.0)
+    refine: tuple[str, ...] = ()
+    refine_bound_deg: float = 15.0
+
+
+@dataclass
+class FitResult:
+    """The fit of one frame.  ``pose`` (27,) is NaN when no fit was possible.
+
+    ``joints`` (20, 3) mm camera frame; ``residual_mm`` RMS data-to-model distance of the
+    points within 2 x inlier_mm; ``coverage``, ``explained``, ``explained_wide`` (the points
+    ahead of the wrist within ``wide_mm``) and ``outside`` (visible model surface over free
+    space) in 0..1; ``tip_out_mm`` the largest fingertip distance outside the silhouette;
+    ``exit_ahead`` the fraction of the silhouette's image-border pixels ahead of the wrist
+    (the arm leaves the picture ahead of the hand: the fit faces the wrong way);
+    ``flags`` bit set of ``FLAG_*``; ``message`` says why a frame failed; ``timings_ms`` per stage.
+    """
+
+    pose: np.ndarray
+    joints: np.ndarray
+    residual_mm: float = float("nan")
+    coverage: float = 0.0
+    explained: float = 0.0
+    explained_wide: float = 0.0
+    coverage_palm: float = 0.0
+    support: float = 0.0
+    outside: float = 1.0
+    exit_ahead: float = 0.0
+    tip_out_mm: float = float("inf")
+    n_points: int = 0
+    flags: int = 0
+    message: str = ""
+    hypotheses: int = 0
+    init: str = ""
+    mask: np.ndarray | None = None
+    timings_ms: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return (self.flags & EXCLUDE_FLAGS) == 0
+
+    @property
+    def score(self) -> float:
+        """coverage x explained_wide, 0..1 (the hypothesis ranking)."""
+        return self.coverage * self.explained_wide
+
+
+def rank(r: FitResult, support_ref: float, margin: float = 0.0) -> tuple[bool, float]:
+    """Ranking key of candidate fits of one frame: plausible ones first, then by
+    ``score x sqrt(support / support_ref)`` (+ ``margin``).
+
+    ``support_ref`` is the largest support among the frame's candidates: a fit
+    explaining only part of the hand cloud (a hand model over the forearm's
+    tip, say) ranks below one explaining all of it, at equal score.
+    """
+    rel = np.sqrt(min(1.0, r.support / support_ref)) if support_ref > 0 else 0.0
+    return (not (r.flags & FLAG_IMPLAUSIBLE), r.score * rel + margin)
