@@ -9,6 +9,7 @@ STAMP := $(VENV)/.installed
 .PHONY: demo test bench sysdeps venv clean lint
 
 demo: $(STAMP)
+	rm -rf out/demo
 	$(VENV)/bin/handdb demo --out out/demo
 
 test: $(STAMP)
