@@ -12,8 +12,8 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from dbtools.annotate.fit import EXCLUDE_FLAGS, FitResult, flag_names
 from dbtools.annotate.render import project_points
+from dbtools.annotate.result import EXCLUDE_FLAGS, FitResult, flag_names
 from dbtools.camera import Intrinsics
 from dbtools.errors import DataError
 from dbtools.handmodel import ANGLE_DOF, POINT_NAMES

@@ -80,8 +80,8 @@ def run(args) -> int:
             return None, False
         return angles[j], bool(flags[j] & AL.EXCLUDE_FLAGS)
 
-    def frames():
-        for k, fr in enumerate(reader.frames()):
+    def frames(color: bool = True):
+        for k, fr in enumerate(reader.frames(color=color)):
             if args.limit and k >= args.limit:
                 return
             yield fr
@@ -96,7 +96,7 @@ def run(args) -> int:
         if i % 50 == 0:
             print(f"  frame {i}: {'ok' if res.ok else res.message}", file=sys.stderr)
 
-    rows = annotate_frames(frames(), angles_for, annotator, progress=progress)
+    rows = annotate_frames(frames(color=False), angles_for, annotator, progress=progress)
     if not rows:
         raise DataError(f"{folder}: no frames were annotated")
     meta = {"session": str(folder), "params": asdict(params), "segmenter": args.segmenter,

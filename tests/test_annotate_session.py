@@ -1,0 +1,96 @@
+"""`handdb annotate SESSION` end to end on a short recorded simulated session, then `handdb build` on it.
+
+aligned.parquet is made from the simulator's ground truth (what a perfect sync
+gives), with one frame marked as a glove gap and one frame without joint
+angles, so that the flags of both paths are exercised.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from capture.session import SessionReader
+from dbtools import aligned as A
+from dbtools.annotate.fit import FLAG_ALIGNED_EXCLUDED, FLAG_NO_ANGLES
+from dbtools.annotate.table import camera_positions, decode_mask, read_annotations, usable
+from dbtools.database import Database
+from dbtools.fk import forward_kinematics
+from handdb.cli import main
+
+GAP, NO_ANGLES = 7, 11  # frame positions given a glove gap / NaN joint angles
+
+
+def _write_aligned(session) -> pd.DataFrame:
+    g = SessionReader(session).ground_truth()
+    n = len(g.frame_seq)
+    hand = g.poses.copy()
+    hand[:, :6] = 0
+    pos = forward_kinematics(hand).reshape(n, -1)
+    flags = np.zeros(n, np.int64)
+    flags[GAP] = A.FLAG_GLOVE_GAP
+    d = {"frame_index": np.arange(n), "frame_seq": g.frame_seq.astype(np.int64),
+         "frame_time_ns": g.frame_host_ns.astype(np.int64), "glove_time_ns": g.frame_host_ns.astype(np.int64),
+         "label": g.labels.astype(str), "flags": flags}
+    for i, c in enumerate(A.ANGLE_COLUMNS):
+        d[c] = g.poses[:, 6 + i]
+        d[c][NO_ANGLES] = np.nan
+    d["wrist_flex"] = 0.0
+    d["wrist_abd"] = 0.0
+    for i, c in enumerate(A.POSITION_COLUMNS):
+        d[c] = pos[:, i]
+    t = pd.DataFrame(d)
+    t.to_parquet(session / "aligned.parquet")
+    return t
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ann") / "s"
+    assert main(["record", str(out), "--camera", "sim", "--glove", "none", "--duration", "1.2", "--fast",
+                 "--seed", "7"]) == 0
+    _write_aligned(out)
+    return out
+
+
+def test_annotate_session_matches_ground_truth_and_flags(session, capsys):
+    assert main(["annotate", str(session), "--preview", "3"]) == 0
+    text = capsys.readouterr().out
+    table, meta = read_annotations(session / "annotations.parquet")
+    g = SessionReader(session).ground_truth()
+    assert len(table) == len(g.frame_seq) >= 20
+    assert table["frame_seq"].tolist() == g.frame_seq.tolist()
+    assert meta["segmenter"] == "auto" and "open3d" in meta["versions"]
+    # the two injected failures are flagged, everything else fits
+    assert table["flags"].iloc[GAP] & FLAG_ALIGNED_EXCLUDED
+    assert table["flags"].iloc[NO_ANGLES] & FLAG_NO_ANGLES
+    assert np.all(np.isnan(camera_positions(table)[NO_ANGLES]))
+    good = usable(table)
+    assert len(good) == len(table) - 2, table.loc[~table["ok"], ["frame_index", "status"]]
+    assert f"{len(good)} good, 2 flagged" in text
+    # fitted joints against the true poses (camera frame, mm)
+    err = np.linalg.norm(camera_positions(good) - forward_kinematics(g.poses[good.index]), axis=2).mean(1)
+    assert err.mean() < 3.0 and err.max() < 8.0, err
+    m = decode_mask(good["mask_png"].iloc[0])
+    assert m.shape == (480, 640) and (m >= 2).sum() > 1000
+    prev = sorted(p.name for p in (session / "annotate_preview").iterdir())
+    assert "worst.png" in prev and len(prev) == 4
+
+
+def test_build_excludes_flagged_annotations(session, tmp_path, capsys):
+    if not (session / "annotations.parquet").exists():
+        assert main(["annotate", str(session)]) == 0
+    table, _ = read_annotations(session / "annotations.parquet")
+    assert main(["build", str(tmp_path / "db"), str(session), "--epsilon-deg", "0"]) == 0
+    db = Database.open(tmp_path / "db")
+    ex = db.manifest["sampling"]["excluded"]
+    # the glove gap is excluded by the aligned flags, the frame without angles by the annotation
+    assert ex.get("flagged glove_gap") == 1 and ex.get("annotation not valid") == 1, ex
+    assert len(db) == len(usable(table))
+    # the database carries the annotation's wrist pose and camera-frame positions
+    assert np.all(np.isfinite(db.poses)) and all(s.positions_frame == "camera" for s in db)
+    by_seq = table.set_index("frame_seq")
+    seqs = [int(s.source.rsplit("#seq", 1)[1]) for s in db]  # build's source is "<session>#seq<N>"
+    assert not set(seqs) & set(table["frame_seq"].iloc[[GAP, NO_ANGLES]])
+    np.testing.assert_allclose(db.positions, camera_positions(by_seq.loc[seqs].reset_index()), atol=1e-9)
