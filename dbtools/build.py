@@ -9,7 +9,9 @@ Inputs per session folder:
 - ``annotations.parquet`` (optional; see ``docs/database-format.md``): joined on
   ``frame_seq``; its wrist pose ``a_wrist_*``, refined angles ``a_<dof>`` and
   camera-frame positions ``p_*`` replace the glove-only values where present;
-  rows with ``valid == False`` are excluded and counted.
+  rows with ``valid == False`` are excluded and counted.  The table written by
+  ``handdb annotate`` (``dbtools.annotate.table``) is read through its own
+  columns: flagged fits (not ``table.usable``) are the invalid rows.
 - the camera frames, through a ``frame_source(session_path)`` callable that
   yields ``(seq, depth_mm (H, W) uint16, color (H, W, 3) uint8 or None,
   intrinsics)``; the CLI passes one built on ``capture.session.SessionReader``
@@ -100,7 +102,23 @@ def read_annotations(session: Path):
         raise DataError(f"{p}: no frame_seq column")
     if t["frame_seq"].duplicated().any():
         raise DataError(f"{p}: duplicate frame_seq values")
-    return t.set_index("frame_seq")
+    return _from_annotate_table(t).set_index("frame_seq")
+
+
+def _from_annotate_table(t):
+    """``handdb annotate``'s table (``dbtools.annotate.table``) in the columns read here:
+    ``valid`` = ``table.usable`` (flagged fits are excluded), ``w_*`` -> ``a_wrist_*``,
+    ``c_*`` (camera-frame positions) -> ``p_*``.  Other tables pass through unchanged."""
+    from dbtools.annotate import table as AT
+
+    if not all(c in t.columns for c in ("flags", *AT.WRIST_COLUMNS, *AT.CAMERA_COLUMNS)):
+        return t
+    t = t.reset_index(drop=True)
+    out = t.drop(columns=[c for c in ("mask_png", "valid") if c in t.columns])
+    out["valid"] = out.index.isin(AT.usable(t).index)
+    names = dict(zip(AT.WRIST_COLUMNS, (f"a_{n}" for n in WRIST_DOF), strict=True))
+    names.update(zip(AT.CAMERA_COLUMNS, A.POSITION_COLUMNS, strict=True))
+    return out.drop(columns=[c for c in names.values() if c in out.columns]).rename(columns=names)
 
 
 def collect_omega(sessions: list[Path], exclude_flags: int = A.EXCLUDE_FLAGS):
