@@ -83,6 +83,26 @@ def record_sessions(out: Path) -> dict[str, Path]:
     return {name: out / "sessions" / name for name, _, _ in SESSIONS}
 
 
+def session_contact_sheet(session: Path, out: Path, n: int = 12) -> Path:
+    """Colour and depth of ``n`` evenly spread frames of a recorded session, labelled by protocol step."""
+    import cv2
+
+    from capture.session import SessionReader
+    from dbtools.viz import contact_sheet, depth_to_bgr
+
+    reader = SessionReader(session)
+    total = len(reader.frame_times())
+    want = set(np.linspace(0, max(total - 1, 0), n).round().astype(int).tolist())
+    tiles, labels = [], []
+    for i, f in enumerate(reader.frames()):
+        if i in want:
+            truth = getattr(f, "truth", None) or {}
+            tiles += [f.color, depth_to_bgr(f.depth, 300, 2400)]
+            labels += [f"{i / 30:5.1f}s {truth.get('label', '')}", "depth"]
+    cv2.imwrite(str(out), contact_sheet(tiles, labels, cols=4, tile_width=240))
+    return out
+
+
 def sync_all(sessions: dict[str, Path]) -> dict[str, dict]:
     """Sync each session; compare the fitted offset with the injected latency (the truth)."""
     from capture.session import SessionReader
@@ -177,7 +197,8 @@ def run_sim(out: Path, workers: int, scheduler: str | None, quick: bool) -> list
                 "CyberGlove emulator on a pty (real serial driver), glove latency 120 / 80 ms, drift 40 ppm, "
                 "Xu et al.'s eight postures between fist-open-fist gestures")
     sessions = record_sessions(out)
-    steps.done(f"sessions in {out / 'sessions'}")
+    sheet = session_contact_sheet(sessions["train"], out / "sessions" / "contact_sheet.png")
+    steps.done(f"sessions in {out / 'sessions'}; frames to look at: {sheet}")
 
     steps.start("sync: fist-open-fist found in glove angles and depth silhouettes, clock fitted, glove resampled")
     syncs = sync_all(sessions)
@@ -223,6 +244,7 @@ def run_sim(out: Path, workers: int, scheduler: str | None, quick: bool) -> list
     rep.paragraph(f"Two sessions recorded with the simulated camera (320x240 depth + colour at 30 fps) and the "
                   f"CyberGlove emulator driven through its real serial driver over a pseudo-terminal. "
                   f"Protocol: {XU_PROTOCOL.name}. Total time {time.perf_counter() - steps.t0:.0f} s.")
+    rep.image(sheet, "frames of the training session (colour and depth), with the protocol step")
     rep.heading("Sync")
     rep.table(["session", "fitted offset ms", "truth ms", "error ms", "drift ppm", "drift from", "confidence",
                "frames"],

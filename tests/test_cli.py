@@ -47,10 +47,30 @@ def test_debug_shows_the_traceback(monkeypatch, capsys):
     assert "Traceback" in capsys.readouterr().err
 
 
-def test_demo_renders_and_writes_a_contact_sheet(tmp_path):
-    r = subprocess.run([sys.executable, "-m", "handdb", "demo", "--out", str(tmp_path), "--seconds", "1"],
-                       capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    assert (tmp_path / "contact_sheet.png").stat().st_size > 10_000
-    assert len(list((tmp_path / "sim_frames").glob("depth_*.png"))) == 30
-    assert "demo finished" in r.stdout
+def test_demo_runs_the_whole_flow_and_recovers_the_injected_latency(tmp_path):
+    """The main job end to end (quick mode): two recorded sessions, sync, build, benches, report."""
+    import json
+
+    out = tmp_path / "demo"
+    r = subprocess.run([sys.executable, "-m", "handdb", "demo", "--out", str(out), "--quick"],
+                       capture_output=True, text=True, timeout=1200)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "[6/6]" in r.stdout and "demo finished" in r.stdout
+    summary = json.loads((out / "summary.json").read_text())
+    assert len(summary["summary"]) == 5
+    page = (out / "report" / "report.html").read_text()
+    assert page.count("data:image/png;base64,") >= 8  # sync plots, coverage, confusions, boxes
+    for name in ("train", "test"):
+        sync = json.loads((out / "sessions" / name / "sync.json").read_text())
+        latency = {"train": 120.0, "test": 80.0}[name]  # injected by the demo's rig files
+        assert abs(sync["offset_ms"] + latency) < 2.0, (name, sync["offset_ms"])
+    cls = json.loads((out / "bench_classify" / "results.json").read_text())
+    for m in ("sig", "src", "thumb-nn"):
+        assert 0.0 <= cls[m]["accuracy"] <= 1.0 and cls[m]["n_queries"] > 0
+    assert cls["sig"]["accuracy"] > 1 / 8  # better than chance over the eight postures
+    rob = json.loads((out / "bench_robust" / "results.json").read_text())
+    assert "rotate:90" in rob["sig"]["robustness"]
+    # a second run into the same folder is refused instead of mixing two runs
+    again = subprocess.run([sys.executable, "-m", "handdb", "demo", "--out", str(out), "--quick"],
+                           capture_output=True, text=True, timeout=120)
+    assert again.returncode == 2 and "not empty" in again.stderr

@@ -13,12 +13,12 @@ def register(sub) -> None:
     p = sub.add_parser("bench", help="benchmark recognizers: fit on --train, predict --test, report",
                        description="Fit each --method on the --train database, predict every sample "
                        "of --test, and write results.json, report.md and plots into --out.")
-    p.add_argument("--train", required=True, help="database folder the methods are fitted on")
-    p.add_argument("--test", required=True, help="database folder of the queries")
-    p.add_argument("--method", required=True,
-                   help="method name(s), comma separated (see --list-methods)")
-    p.add_argument("--task", choices=("classify", "regress"), required=True)
-    p.add_argument("--out", required=True, help="report folder (created)")
+    p.add_argument("--list-methods", action="store_true", help="print the method names and stop")
+    p.add_argument("--train", help="database folder the methods are fitted on (required)")
+    p.add_argument("--test", help="database folder of the queries (required)")
+    p.add_argument("--method", help="method name(s), comma separated (see --list-methods; required)")
+    p.add_argument("--task", choices=("classify", "regress"), help="(required)")
+    p.add_argument("--out", help="report folder, created (required)")
     p.add_argument("--train-split", help="use only train samples of this split")
     p.add_argument("--test-split", help="use only test samples of this split")
     p.add_argument("--holdout", type=float, metavar="F",
@@ -58,8 +58,14 @@ def run(args: argparse.Namespace) -> int:
     from recognizers.base import method_names
     from recognizers.harness import run_benchmark
 
-    names = [m.strip() for m in args.method.split(",") if m.strip()]
     known = method_names()
+    if args.list_methods:
+        print("\n".join(known))
+        return 0
+    missing = [f"--{k}" for k in ("train", "test", "method", "task", "out") if not getattr(args, k)]
+    if missing:
+        raise UserError(f"missing {', '.join(missing)} (see handdb bench --help)")
+    names = [m.strip() for m in args.method.split(",") if m.strip()]
     bad = [m for m in names if m not in known]
     if bad:
         raise UserError(f"--method: unknown {', '.join(bad)}; known: {', '.join(known)}")
