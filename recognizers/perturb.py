@@ -6,10 +6,10 @@ consistently (the same warp, the same occluder):
 
 - ``rotate:A-B``  in-plane rotation about the hand centre, degrees (A..B in 4 steps of 30 for 0-90);
 - ``scale:A-B``   zoom about the hand centre by s (5 levels); depth is divided by s, as
-  if the hand had moved closer, so the image and the depth agree;
-  both first widen the image by ``PAD_FRACTION`` on every side with its edge pixels
-  replicated (a forearm cut by a crop's border runs on to the new border), so no part
-  of the hand leaves the frame;
+  if the hand had moved closer, so the image and the depth agree, and the frame grows by s
+  (as a hand-centred crop of a nearer hand would);
+  both warp the scene widened with its edge pixels replicated and cut out the image of the
+  original frame, so level 0 / 1 gives the input back exactly (see ``_rotate_scale``);
 - ``noise:S``     Gaussian depth noise of S mm on valid pixels, and S grey levels on colour;
 - ``occlude:F``   a block covering a fraction F of the hand's bounding box loses its
   depth (0) and turns grey in colour.
@@ -33,7 +33,7 @@ from dbtools.silhouette import SegmentationError, inscribed_circle, nearest_silh
 
 KINDS = ("rotate", "scale", "noise", "occlude")
 #: rotate/scale first widen the image by this fraction of its size on every side
-PAD_FRACTION = 0.25
+PAD_FRACTION = 0.5
 
 
 @dataclass(frozen=True)
@@ -85,6 +85,42 @@ def _centre(depth_m: np.ndarray) -> tuple[float, float, np.ndarray | None]:
         return (w - 1) / 2, (h - 1) / 2, None
 
 
+def _rotate_scale(depth: np.ndarray, color: np.ndarray | None, p: Perturbation):
+    """Turn or zoom the scene about the hand centre and cut out the image of the original frame.
+
+    The scene is first widened with its edge pixels replicated (a forearm cut by a crop's border
+    runs on), then warped; the output is the warped image of the original frame rectangle, so
+    ``rotate:0`` and ``scale:1`` give the input back, a rotated crop is again cut by its border,
+    and a zoomed frame grows by the zoom (as a hand-centred crop of a nearer hand would).
+    """
+    h, w = depth.shape
+    pad = int(round(PAD_FRACTION * max(h, w)))
+    big = cv2.copyMakeBorder(depth, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+    cx, cy, _ = _centre(big)
+    angle, s = (p.level, 1.0) if p.kind == "rotate" else (0.0, p.level)
+    m = cv2.getRotationMatrix2D((cx, cy), angle, s)
+    warped = cv2.warpAffine(big, m, big.shape[::-1], flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE) / s
+    d = _window(warped, cx - (cx - pad) * s, cy - (cy - pad) * s, w * s, h * s)
+    c = None
+    if color is not None:
+        sx, sy = color.shape[1] / w, color.shape[0] / h  # registered by the crop
+        cpx, cpy = int(round(pad * sx)), int(round(pad * sy))
+        cbig = cv2.copyMakeBorder(color, cpy, cpy, cpx, cpx, cv2.BORDER_REPLICATE)
+        ccx, ccy = (cx - pad) * sx + cpx, (cy - pad) * sy + cpy
+        mc = cv2.getRotationMatrix2D((ccx, ccy), angle, s)
+        cw = cv2.warpAffine(cbig, mc, (cbig.shape[1], cbig.shape[0]), flags=cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_REPLICATE)
+        c = _window(cw, ccx - (ccx - cpx) * s, ccy - (ccy - cpy) * s, color.shape[1] * s, color.shape[0] * s)
+    return d.astype(np.float32), c
+
+
+def _window(img: np.ndarray, x0: float, y0: float, w: float, h: float) -> np.ndarray:
+    """The (round(h), round(w)) window of ``img`` at (x0, y0), clipped to the image."""
+    x0, y0 = int(round(x0)), int(round(y0))
+    x0, y0 = max(0, min(x0, img.shape[1] - 1)), max(0, min(y0, img.shape[0] - 1))
+    return img[y0 : y0 + int(round(h)), x0 : x0 + int(round(w))].copy()
+
+
 def perturb_arrays(depth_m: np.ndarray, color: np.ndarray | None, p: Perturbation,
                    seed: int = 0) -> tuple[np.ndarray, np.ndarray | None]:
     """Apply one perturbation to a depth image (metres) and its registered colour image."""
@@ -94,24 +130,7 @@ def perturb_arrays(depth_m: np.ndarray, color: np.ndarray | None, p: Perturbatio
     h, w = depth.shape
     rng = np.random.default_rng(seed)
     if p.kind in ("rotate", "scale"):
-        # widen the field of view first (edges replicated: a cut forearm runs on to the new
-        # border), so that no part of the hand leaves the image when it turns or grows
-        pad = int(round(PAD_FRACTION * max(h, w)))
-        depth = cv2.copyMakeBorder(depth, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
-        cx, cy, _ = _centre(depth)
-        angle, s = (p.level, 1.0) if p.kind == "rotate" else (0.0, p.level)
-        m = cv2.getRotationMatrix2D((cx, cy), angle, s)
-        d = cv2.warpAffine(depth, m, depth.shape[::-1], flags=cv2.INTER_NEAREST,
-                           borderMode=cv2.BORDER_REPLICATE) / s
-        c = None
-        if color is not None:
-            sx, sy = color.shape[1] / w, color.shape[0] / h  # registered by the crop
-            cpx, cpy = int(round(pad * sx)), int(round(pad * sy))
-            cp = cv2.copyMakeBorder(color, cpy, cpy, cpx, cpx, cv2.BORDER_REPLICATE)
-            mc = cv2.getRotationMatrix2D(((cx - pad) * sx + cpx, (cy - pad) * sy + cpy), angle, s)
-            c = cv2.warpAffine(cp, mc, (cp.shape[1], cp.shape[0]), flags=cv2.INTER_LINEAR,
-                               borderMode=cv2.BORDER_REPLICATE)
-        return d.astype(np.float32), c
+        return _rotate_scale(depth, color, p)
     if p.kind == "noise":
         d = depth + (depth > 0) * rng.normal(0, p.level * 1e-3, depth.shape).astype(np.float32)
         d = np.where(depth > 0, np.maximum(d, 1e-3), 0).astype(np.float32)

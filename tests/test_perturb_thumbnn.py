@@ -6,7 +6,7 @@ import pytest
 
 from dbtools.database import Database, DatabaseWriter
 from dbtools.errors import UserError
-from recognizers.perturb import PAD_FRACTION, Perturbation, parse_perturb, perturb_arrays, perturb_sample
+from recognizers.perturb import Perturbation, parse_perturb, perturb_arrays, perturb_sample
 from recognizers.thumbnn import ThumbnailNN
 
 
@@ -35,22 +35,21 @@ def test_parse_expands_levels_and_rejects_garbage():
             parse_perturb(bad)
 
 
-def _padded(d):
-    pad = int(round(PAD_FRACTION * max(d.shape)))
-    return np.pad(d, pad, mode="edge")
-
-
-def test_rotate_90_turns_a_right_finger_up():
-    d, _ = perturb_arrays(_hand(), None, Perturbation("rotate", 90))
-    up = _padded(_hand(finger="up"))
+def test_rotate_90_turns_a_right_finger_up_and_level_0_is_identity():
+    base = _hand()
+    d, _ = perturb_arrays(base, None, Perturbation("rotate", 90))
+    up = _hand(finger="up")
     assert d.shape == up.shape
     hand, expect = d < 1.0, up < 1.0
     assert (hand ^ expect).sum() < 0.05 * expect.sum()
+    same, _ = perturb_arrays(base, None, Perturbation("rotate", 0))
+    assert np.array_equal(same, base)
 
 
 def test_scale_grows_area_and_brings_the_hand_closer():
     base = _hand()
     d, _ = perturb_arrays(base, None, Perturbation("scale", 1.3))
+    assert d.shape == (round(81 * 1.3), round(81 * 1.3))  # the crop grows with the hand
     hand = (d > 0) & (d < 1.0)
     assert hand.sum() / (base < 1.0).sum() == pytest.approx(1.69, rel=0.08)
     assert np.median(d[hand]) == pytest.approx(0.8 / 1.3, abs=1e-6)
@@ -97,8 +96,5 @@ def test_thumbnail_nn_finds_itself_and_is_not_rotation_invariant(tiny_db):
     for s in tiny_db:
         p = nn.predict_one(s)
         assert p.neighbours[0] == s.id and p.label == s.label and p.distances[0] < 1e-6
-    # the same field of view as a perturbed frame: a "right" hand turned by 90 degrees
-    wide = ThumbnailNN().fit(_db_of(tiny_db.root.parent / "wide", [_padded(s.depth_m) for s in tiny_db],
-                                    tiny_db.labels))
-    turned = wide.predict_one(perturb_sample(tiny_db["s0"], Perturbation("rotate", 90)))
+    turned = nn.predict_one(perturb_sample(tiny_db["s0"], Perturbation("rotate", 90)))
     assert turned.label == "up"  # the plain baseline follows the pixels, not the posture
