@@ -5,8 +5,10 @@ motion), rendered at 30 fps by ``SimRenderer`` with its realistic depth noise
 and the forearm in view; the fitter gets the true joint angles ("exact glove")
 or the true angles plus Gaussian noise ("noisy glove", sigma ``--glove-noise-deg``).
 Reports the mean / 95th-percentile joint position error (20 points, mm, camera
-frame) over all frames (a failed fit counts with its error when it has a pose)
-and the time per frame on one core (OMP and numba limited to one thread).
+frame) over all frames (a failed fit counts with its error when it has a pose),
+the same over the unflagged frames only, and the time per frame on one core
+(OMP and numba limited to one thread): the process CPU time per frame (what
+one core spends; robust to other jobs on a shared machine) and the wall time.
 
     .venv/bin/python bench/bench_annotate_sim.py [--quick]
 """
@@ -17,6 +19,9 @@ import os
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+import cv2  # noqa: E402
+
+cv2.setNumThreads(1)  # one core: OpenCV has its own thread pool
 
 import argparse  # noqa: E402
 import sys  # noqa: E402
@@ -39,26 +44,34 @@ from dbtools.handmodel import clip_to_limits  # noqa: E402
 
 def run_config(name, frames, truth, angles, params, segmenter):
     ann = Annotator(frames[0][1], params=params, segmenter=segmenter)
-    errs, times, flagged, failed = [], [], 0, 0
+    errs, ok, times, cpu, flagged, failed = [], [], [], [], 0, 0
     for (depth, _intr), pose, ang in zip(frames, truth, angles, strict=False):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = ann.annotate(depth, ang)
         times.append(time.perf_counter() - t0)
-        if not res.ok:
-            flagged += 1
+        cpu.append(time.process_time() - c0)
+        flagged += not res.ok
         if np.all(np.isfinite(res.joints)):
             errs.append(np.linalg.norm(res.joints - forward_kinematics(pose), axis=1).mean())
+            ok.append(res.ok)
         else:
             failed += 1
-    e = np.array(errs)
+    e, ok = np.array(errs), np.array(ok, bool)
     t = np.array(times[1:]) * 1e3  # the first frame pays the initial search and JIT compilation
-    out = {"frames": len(frames), "flagged": flagged, "no_pose": failed,
-           "joint_err_mean_mm": float(e.mean()), "joint_err_p95_mm": float(np.percentile(e, 95)),
-           "joint_err_max_mm": float(e.max()), "ms_per_frame_mean": float(t.mean()),
-           "ms_per_frame_median": float(np.median(t)), "ms_per_frame_p95": float(np.percentile(t, 95))}
+    c = np.array(cpu[1:]) * 1e3
+    eo = e[ok] if ok.any() else np.array([np.nan])
+    out = {"segmenter": segmenter, "refine": list(params.refine), "frames": len(frames), "flagged": flagged,
+           "no_pose": failed, "joint_err_mean_mm": float(e.mean()), "joint_err_p95_mm": float(np.percentile(e, 95)),
+           "joint_err_max_mm": float(e.max()), "unflagged_err_mean_mm": float(eo.mean()),
+           "unflagged_err_p95_mm": float(np.percentile(eo, 95)),
+           "cpu_ms_per_frame_mean": float(c.mean()), "cpu_ms_per_frame_p95": float(np.percentile(c, 95)),
+           "ms_per_frame_mean": float(t.mean()), "ms_per_frame_median": float(np.median(t)),
+           "ms_per_frame_p95": float(np.percentile(t, 95))}
     print(f"{name:34s} err mean {out['joint_err_mean_mm']:6.2f} p95 {out['joint_err_p95_mm']:6.2f} "
-          f"max {out['joint_err_max_mm']:6.1f} mm | flagged {flagged}/{len(frames)} | "
-          f"{out['ms_per_frame_mean']:5.1f} ms/frame mean, {out['ms_per_frame_p95']:5.1f} p95")
+          f"max {out['joint_err_max_mm']:6.1f} mm (unflagged: {out['unflagged_err_mean_mm']:5.2f} / "
+          f"{out['unflagged_err_p95_mm']:5.2f}) | flagged {flagged}/{len(frames)} | CPU "
+          f"{out['cpu_ms_per_frame_mean']:5.1f} ms/frame mean, {out['cpu_ms_per_frame_p95']:5.1f} p95 | wall "
+          f"{out['ms_per_frame_mean']:5.1f} mean")
     return out
 
 
@@ -67,6 +80,7 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="60 frames instead of 300")
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--glove-noise-deg", type=float, default=4.0)
+    ap.add_argument("--no-refine", action="store_true", help="skip the (slow) refined configuration")
     args = ap.parse_args()
     n = 60 if args.quick else 300
     motion = session_motion(30.0, seed=args.seed)
@@ -90,13 +104,15 @@ def main() -> int:
     print(f"{n} simulated frames (640x480, noise sigma 1.5 mm at 1 m, edge dropout 0.3, forearm in view); "
           f"{'spread over the session' if args.quick else '30 fps from t=2 s'}")
     res = {}
+    g = f"glove +{args.glove_noise_deg:g} deg"
+    res["exact_auto"] = run_config("exact glove, auto (default)", frames, truth, exact, FitParams(), "auto")
     res["exact_nearest"] = run_config("exact glove, nearest silhouette", frames, truth, exact,
                                       FitParams(), "nearest")
-    res["exact_auto"] = run_config("exact glove, auto (handseg)", frames, truth, exact, FitParams(), "auto")
-    res["noisy_nearest"] = run_config(f"glove +{args.glove_noise_deg:g} deg noise, nearest", frames, truth,
-                                      noisy, FitParams(), "nearest")
-    res["noisy_refined"] = run_config(f"glove +{args.glove_noise_deg:g} deg, refined", frames, truth, noisy,
-                                      FitParams(refine=DEFAULT_REFINE), "nearest")
+    res["exact_handseg"] = run_config("exact glove, handseg", frames, truth, exact, FitParams(), "handseg")
+    res["noisy_auto"] = run_config(f"{g} noise, auto (default)", frames, truth, noisy, FitParams(), "auto")
+    if not args.no_refine:
+        res["noisy_refined"] = run_config(f"{g}, auto, refined", frames, truth, noisy,
+                                          FitParams(refine=DEFAULT_REFINE), "auto")
     path = write_result("annotate_sim", {"n_frames": n, "quick": args.quick, "seed": args.seed,
                                          "glove_noise_deg": args.glove_noise_deg,
                                          "noisy_glove_true_wrist_err_mean_mm": float(e_or.mean()),

@@ -45,7 +45,7 @@ INTR = Intrinsics(640, 480, 476.007, 476.007, 313.683, 242.755)
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="the first 4 frames only")
+    ap.add_argument("--quick", action="store_true", help="the first 4 frames only (the sequence has 8)")
     ap.add_argument("--no-refine", action="store_true")
     args = ap.parse_args()
     folder = shared_data_dir() / "sr305-depth" / SEQ
@@ -86,7 +86,8 @@ def main() -> int:
     strip = RESULTS / "annotate_sr305_strip.png"
     cv2.imwrite(str(strip), contact_strip(tiles, caps, 360))
     n_ok = sum(r["ok"] for r in rows)
-    print(f"converged on {n_ok}/{len(rows)} frames; strip: {strip}")
+    print(f"{len(rows)} frames (every frame of the sequence): converged on {n_ok}, flagged {len(rows) - n_ok}; "
+          f"strip: {strip}")
     write_result("annotate_sr305", {"sequence": SEQ, "refine": not args.no_refine, "frames": rows,
                                     "converged": n_ok, "strip": str(strip)})
     return 0 if n_ok == len(rows) else 2

@@ -121,6 +121,7 @@ def test_sr305_open_palm_every_frame_converges_and_wrong_tracks_are_replaced(sha
     for f in files:
         r = ann.annotate(cv2.imread(str(f), cv2.IMREAD_UNCHANGED), ang)
         assert r.ok, (f.name, r.message)
+        assert r.explained > 0.9, (f.name, r.explained)  # a hand laid on the torso explained 0.73
         fits[f.stem] = r
     # frame 150 tracked from frame 130's pose (0.67 s earlier, the hand has turned): not kept as is
     d150 = cv2.imread(str(folder / "150.png"), cv2.IMREAD_UNCHANGED)

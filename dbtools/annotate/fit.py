@@ -48,7 +48,7 @@ import numpy as np
 import open3d as o3d
 from scipy.spatial.transform import Rotation
 
-from dbtools.annotate.init import initial_hypotheses
+from dbtools.annotate.init import initial_hypotheses, palm_centre_hand
 from dbtools.annotate.quality import SilhouetteMap, free_space, tip_distances_mm
 from dbtools.annotate.result import (  # noqa: F401  (re-exported: the fit's public names)
     EXCLUDE_FLAGS,
@@ -157,10 +157,7 @@ class HandFitter:
                 m = self._upsample(small, d.shape)
                 sil = SilhouetteMap(small, max(1, int(p.seg_stride)), d.shape)
             else:
-                m = (np.asarray(mask) > 0).astype(np.uint8)
-                if m.shape != d.shape:
-                    raise ValueError(f"mask is {m.shape[1]}x{m.shape[0]} but the depth is "
-                                     f"{d.shape[1]}x{d.shape[0]}")
+                m = self._given_mask(mask, d)
                 sil = SilhouetteMap.from_full(m, max(1, int(p.seg_stride)))
         except SegmentationError as e:
             nan.flags, nan.message = FLAG_NO_HAND, f"no hand: {e}"
@@ -221,7 +218,7 @@ class HandFitter:
                 m = self._upsample(small, d.shape)
                 sil = SilhouetteMap(small, max(1, int(self.params.seg_stride)), d.shape)
             else:
-                m = (np.asarray(mask) > 0).astype(np.uint8)
+                m = self._given_mask(mask, d)
                 sil = SilhouetteMap.from_full(m, max(1, int(self.params.seg_stride)))
         except SegmentationError as e:
             return FitResult(np.full(N_POSE, np.nan), np.full((20, 3), np.nan), flags=FLAG_NO_HAND,
@@ -277,6 +274,18 @@ class HandFitter:
         return nearest_silhouette(d[::k, ::k] * 1e-3, self.params.tau_m, fill_holes=False,
                                   min_pixels=max(1, 30 // (k * k)))
 
+    def _given_mask(self, mask: np.ndarray, d: np.ndarray) -> np.ndarray:
+        """A caller's mask (H, W) as uint8 0/1, kept to its pixels within ``tau_m`` behind its nearest
+        ones (a mask made on filtered depth can hold stray far pixels at the hand's edges)."""
+        m = (np.asarray(mask) > 0).astype(np.uint8)
+        if m.shape != d.shape:
+            raise ValueError(f"mask is {m.shape[1]}x{m.shape[0]} but the depth is {d.shape[1]}x{d.shape[0]}")
+        z = d[(m > 0) & (d > 0)]
+        if len(z) > 20:
+            zmin = float(np.partition(z, 10)[10])
+            m &= (d <= zmin + 1000.0 * self.params.tau_m).astype(np.uint8)
+        return m
+
     def _upsample(self, small: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
         """A strided mask back on the full grid (only the sampled pixels set)."""
         k = max(1, int(self.params.seg_stride))
@@ -319,6 +328,7 @@ class HandFitter:
         """Coarse-to-fine point-to-plane ICP; returns the fitted 4x4 wrist (hand -> camera)."""
         p = self.params
         wrist = wrist0.copy()
+        centre = palm_centre_hand(self.model)
         for dmax, k in stages or p.stages:
             sel = self._select(cloud, wrist)
             vis = self._visible(pts, nrm, wrist)
@@ -331,9 +341,13 @@ class HandFitter:
             crit = _reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6,
                                                max_iteration=p.icp_iterations)
             res = _reg.registration_icp(src, tgt, float(dmax), _rigid_inverse(wrist), est, crit)
-            if len(res.correspondence_set) < 10:
-                break
-            wrist = _rigid_inverse(np.asarray(res.transformation))
+            if len(res.correspondence_set) < max(10, int(sel.sum()) // 4):
+                break  # too few correspondences: the point-to-plane step is ill-conditioned
+            new = _rigid_inverse(np.asarray(res.transformation))
+            if np.linalg.norm((new[:3, :3] - wrist[:3, :3]) @ centre + new[:3, 3] - wrist[:3, 3]) \
+                    > 3.0 * dmax + 20.0:
+                break  # a stage cannot move the palm this far: a degenerate solve, keep the estimate
+            wrist = new
         return wrist
 
     def _score(self, wrist: np.ndarray, surf: HandSurface, pts: np.ndarray, nrm: np.ndarray,

@@ -68,7 +68,7 @@ class FitParams:
     free_tol_mm: float = 6.0
     max_residual_mm: float = 7.0
     min_coverage: float = 0.7
-    min_explained: float = 0.6
+    min_explained: float = 0.8
     max_outside: float = 0.15
     max_tip_out_mm: float = 30.0
     min_points: int = 120
@@ -126,9 +126,10 @@ def rank(r: FitResult, support_ref: float, margin: float = 0.0) -> tuple[bool, f
     """Ranking key of candidate fits of one frame: plausible ones first, then by
     ``score x sqrt(support / support_ref)`` (+ ``margin``).
 
+    A fit on too few points (``FLAG_FEW_POINTS``) ranks with the implausible ones.
     ``support_ref`` is the largest support among the frame's candidates: a fit
     explaining only part of the hand cloud (a hand model over the forearm's
     tip, say) ranks below one explaining all of it, at equal score.
     """
     rel = np.sqrt(min(1.0, r.support / support_ref)) if support_ref > 0 else 0.0
-    return (not (r.flags & FLAG_IMPLAUSIBLE), r.score * rel + margin)
+    return (not (r.flags & (FLAG_IMPLAUSIBLE | FLAG_FEW_POINTS)), r.score * rel + margin)

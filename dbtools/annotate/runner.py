@@ -28,6 +28,7 @@ import numpy as np
 
 from dbtools.annotate.fit import (
     FLAG_ALIGNED_EXCLUDED,
+    FLAG_FEW_POINTS,
     FLAG_IMPLAUSIBLE,
     FLAG_NO_ANGLES,
     FitParams,
@@ -54,16 +55,21 @@ class Annotator:
     segmenter : one of ``SEGMENTERS``.
     max_track_gap : frames the last plausible fit keeps initialising the next ones after
         frames without one (flagged implausible, no hand); then the track is dropped.
+    max_fallback_jump_mm : in ``auto``, a handseg fit farther than this from the tracked
+        wrist is not taken (handseg runs only on some frames there and may re-detect
+        another object).
     """
 
     def __init__(self, intrinsics: Intrinsics, model: HandModel = DEFAULT_MODEL,
                  params: FitParams | None = None, depth_scale_mm: float | None = None,
-                 segmenter: str = "auto", max_track_gap: int = 5) -> None:
+                 segmenter: str = "auto", max_track_gap: int = 5,
+                 max_fallback_jump_mm: float = 150.0) -> None:
         if segmenter not in SEGMENTERS:
             raise ValueError(f"segmenter must be one of {', '.join(SEGMENTERS)}, got {segmenter!r}")
         self.fitter = HandFitter(intrinsics, model, params or FitParams(), depth_scale_mm)
         self.segmenter = segmenter
         self.max_track_gap = int(max_track_gap)
+        self.max_fallback_jump_mm = float(max_fallback_jump_mm)
         self._extractor = None
         self.prev: np.ndarray | None = None
         self._gap = 0
@@ -94,7 +100,8 @@ class Annotator:
 
         ``auto`` fits on the nearest silhouette first (cheap; right whenever the
         hand and its forearm are the nearest object) and runs handseg only when
-        that fit is flagged; the better of the two fits is kept.
+        that fit is flagged; the better fit is kept, unless handseg's is far
+        from the track (``max_fallback_jump_mm``).
         """
         res = None
         if self.segmenter in ("auto", "nearest"):
@@ -105,7 +112,10 @@ class Annotator:
             if m is not None:
                 alt = self.fitter.fit(depth, angles, self.prev, mask=m)
                 alt.init = f"handseg:{alt.init}"
-                if res is None or _better(alt, res):
+                if self.segmenter == "auto" and self.prev is not None and \
+                        not np.linalg.norm(alt.pose[3:6] - self.prev[3:6]) <= self.max_fallback_jump_mm:
+                    pass  # handseg, called only now and then, latched onto another object than the track
+                elif res is None or _better(alt, res):
                     res = alt
         if res is None:  # handseg only, and it found nothing
             res = self.fitter.fit(depth, angles, None, mask=np.zeros(np.shape(depth), np.uint8))
@@ -113,9 +123,10 @@ class Annotator:
         return res
 
     def track(self, res: FitResult) -> None:
-        """Update the track with a frame's fit: a plausible pose initialises the next frame; after
+        """Update the track with a frame's fit: a plausible pose (not implausible, enough points)
+        initialises the next frame; after
         more than ``max_track_gap`` frames without one, the next frame searches from scratch."""
-        if np.all(np.isfinite(res.pose)) and not res.flags & FLAG_IMPLAUSIBLE:
+        if np.all(np.isfinite(res.pose)) and not res.flags & (FLAG_IMPLAUSIBLE | FLAG_FEW_POINTS):
             self.prev, self._gap = res.pose, 0
             return
         self._gap += 1
