@@ -8,8 +8,9 @@ consistently (the same warp, the same occluder):
 - ``scale:A-B``   zoom about the hand centre by s (5 levels); depth is divided by s, as
   if the hand had moved closer, so the image and the depth agree, and the frame grows by s
   (as a hand-centred crop of a nearer hand would);
-  both warp the scene widened with its edge pixels replicated and cut out the image of the
-  original frame, so level 0 / 1 gives the input back exactly (see ``_rotate_scale``);
+  both warp the scene widened with background (and the forearm, where a crop cuts it, running
+  on) and keep the bounding box of the warped original frame, so level 0 / 1 gives the input
+  back exactly (see ``_rotate_scale``);
 - ``noise:S``     Gaussian depth noise of S mm on valid pixels, and S grey levels on colour;
 - ``occlude:F``   a block covering a fraction F of the hand's bounding box loses its
   depth (0) and turns grey in colour.
@@ -86,39 +87,82 @@ def _centre(depth_m: np.ndarray) -> tuple[float, float, np.ndarray | None]:
 
 
 def _rotate_scale(depth: np.ndarray, color: np.ndarray | None, p: Perturbation):
-    """Turn or zoom the scene about the hand centre and cut out the image of the original frame.
+    """Turn or zoom the scene about the hand centre; keep the bounding box of the original frame.
 
-    The scene is first widened with its edge pixels replicated (a forearm cut by a crop's border
-    runs on), then warped; the output is the warped image of the original frame rectangle, so
-    ``rotate:0`` and ``scale:1`` give the input back, a rotated crop is again cut by its border,
-    and a zoomed frame grows by the zoom (as a hand-centred crop of a nearer hand would).
+    The scene is first widened (``_widen``: background, and a forearm cut by a crop's border
+    runs on), then warped; the output is the bounding box of the warped original frame, so
+    ``rotate:0`` and ``scale:1`` give the input back, nothing of the original frame is lost, and
+    a zoomed frame grows by the zoom (as a hand-centred crop of a nearer hand would).
     """
     h, w = depth.shape
     pad = int(round(PAD_FRACTION * max(h, w)))
-    big = cv2.copyMakeBorder(depth, pad, pad, pad, pad, cv2.BORDER_REPLICATE)
+    big, bg = _widen(depth, pad)
     cx, cy, _ = _centre(big)
     angle, s = (p.level, 1.0) if p.kind == "rotate" else (0.0, p.level)
     m = cv2.getRotationMatrix2D((cx, cy), angle, s)
-    warped = cv2.warpAffine(big, m, big.shape[::-1], flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE) / s
-    d = _window(warped, cx - (cx - pad) * s, cy - (cy - pad) * s, w * s, h * s)
+    warped = cv2.warpAffine(big, m, big.shape[::-1], flags=cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                            borderValue=bg) / s
+    x0, y0, ww, hh = (int(round(v)) for v in _frame_box(m, pad, pad, w, h))
+    d = _window(warped, x0, y0, ww, hh)
     c = None
     if color is not None:
-        sx, sy = color.shape[1] / w, color.shape[0] / h  # registered by the crop
+        # colour registered by the crop: pixel edges scale by (sx, sy), so a depth pixel centre
+        # u maps to (u + 0.5) * sx - 0.5 in colour
+        sx, sy = color.shape[1] / w, color.shape[0] / h
         cpx, cpy = int(round(pad * sx)), int(round(pad * sy))
         cbig = cv2.copyMakeBorder(color, cpy, cpy, cpx, cpx, cv2.BORDER_REPLICATE)
-        ccx, ccy = (cx - pad) * sx + cpx, (cy - pad) * sy + cpy
+        ccx, ccy = (cx - pad + 0.5) * sx - 0.5 + cpx, (cy - pad + 0.5) * sy - 0.5 + cpy
         mc = cv2.getRotationMatrix2D((ccx, ccy), angle, s)
         cw = cv2.warpAffine(cbig, mc, (cbig.shape[1], cbig.shape[0]), flags=cv2.INTER_LINEAR,
                             borderMode=cv2.BORDER_REPLICATE)
-        c = _window(cw, ccx - (ccx - cpx) * s, ccy - (ccy - cpy) * s, color.shape[1] * s, color.shape[0] * s)
+        c = _window(cw, int(round((x0 - pad) * sx + cpx)), int(round((y0 - pad) * sy + cpy)),
+                    int(round(ww * sx)), int(round(hh * sy)))
     return d.astype(np.float32), c
 
 
-def _window(img: np.ndarray, x0: float, y0: float, w: float, h: float) -> np.ndarray:
-    """The (round(h), round(w)) window of ``img`` at (x0, y0), clipped to the image."""
-    x0, y0 = int(round(x0)), int(round(y0))
+def _widen(depth: np.ndarray, pad: int) -> tuple[np.ndarray, float]:
+    """Widen a depth image by ``pad`` pixels on every side: the far background everywhere, except
+    on the side where the silhouette runs into the border the most (a forearm cut by a crop),
+    whose edge pixels are replicated so that the arm runs on.  Returns (image, background)."""
+    valid = depth[depth > 0]
+    bg = float(np.percentile(valid, 95)) if valid.size else 0.0
+    big = cv2.copyMakeBorder(depth, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=bg)
+    try:
+        mask = nearest_silhouette(depth) > 0
+    except SegmentationError:
+        return big, bg
+    sides = {"top": mask[0].mean(), "bottom": mask[-1].mean(), "left": mask[:, 0].mean(),
+             "right": mask[:, -1].mean()}
+    side = max(sides, key=sides.get)
+    if sides[side] < 0.1:
+        return big, bg
+    h, w = depth.shape
+    inner = (slice(pad, pad + h), slice(pad, pad + w))
+    if side == "top":
+        big[:pad, inner[1]] = depth[0]
+    elif side == "bottom":
+        big[pad + h :, inner[1]] = depth[-1]
+    elif side == "left":
+        big[inner[0], :pad] = depth[:, :1]
+    else:
+        big[inner[0], pad + w :] = depth[:, -1:]
+    return big, bg
+
+
+def _frame_box(m: np.ndarray, x0: float, y0: float, w: float, h: float) -> tuple[float, float, float, float]:
+    """Bounding box (x, y, w, h) under the affine map m of the w x h pixels whose first is (x0, y0)
+    (pixel centres, as cv2.warpAffine maps them)."""
+    x1, y1 = x0 + w - 1, y0 + h - 1
+    corners = np.array([[x0, y0, 1], [x1, y0, 1], [x0, y1, 1], [x1, y1, 1]], float)
+    pts = corners @ m.T
+    lo, hi = pts.min(0), pts.max(0)
+    return lo[0], lo[1], hi[0] - lo[0] + 1, hi[1] - lo[1] + 1
+
+
+def _window(img: np.ndarray, x0: int, y0: int, w: int, h: int) -> np.ndarray:
+    """The h x w window of ``img`` whose top-left pixel is (x0, y0), clipped to the image."""
     x0, y0 = max(0, min(x0, img.shape[1] - 1)), max(0, min(y0, img.shape[0] - 1))
-    return img[y0 : y0 + int(round(h)), x0 : x0 + int(round(w))].copy()
+    return img[y0 : y0 + h, x0 : x0 + w].copy()
 
 
 def perturb_arrays(depth_m: np.ndarray, color: np.ndarray | None, p: Perturbation,

@@ -38,10 +38,10 @@ def test_parse_expands_levels_and_rejects_garbage():
 def test_rotate_90_turns_a_right_finger_up_and_level_0_is_identity():
     base = _hand()
     d, _ = perturb_arrays(base, None, Perturbation("rotate", 90))
-    up = _hand(finger="up")
-    assert d.shape == up.shape
-    hand, expect = d < 1.0, up < 1.0
-    assert (hand ^ expect).sum() < 0.05 * expect.sum()
+    expect = np.rot90(base) < 1.0  # a quarter turn counter-clockwise, as cv2's positive angle
+    assert d.shape == expect.shape
+    assert ((d < 1.0) ^ expect).sum() <= 0.02 * expect.sum()
+    assert (d < 1.0)[:25].any() and not (d < 1.0)[:, 60:].any()  # the finger now points up
     same, _ = perturb_arrays(base, None, Perturbation("rotate", 0))
     assert np.array_equal(same, base)
 
@@ -61,7 +61,8 @@ def test_colour_follows_the_depth_warp():
     color = cv2.resize(color, (2 * base.shape[1], 2 * base.shape[0]), interpolation=cv2.INTER_NEAREST)
     d, c = perturb_arrays(base, color, Perturbation("rotate", 60))
     small = cv2.resize(c[..., 0], d.shape[::-1], interpolation=cv2.INTER_AREA) > 127
-    assert ((d < 1.0) ^ small).sum() < 0.08 * (d < 1.0).sum()
+    hand = d < 1.0
+    assert (hand & small).sum() / (hand | small).sum() > 0.9  # IoU of the two warped hands
 
 
 def test_noise_and_occlusion_levels():
