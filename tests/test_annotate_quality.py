@@ -74,6 +74,9 @@ def test_tracking_from_a_wrong_previous_pose_falls_back_to_the_search(frame):
     near[3:6] += [5.0, -4.0, 6.0]
     res = fitter.fit(f.depth, pose[6:], prev=near)
     assert res.init == "previous" and res.hypotheses == 1
+    # the periodic re-check runs the search too; the answer stays on the hand
+    chk = fitter.fit(f.depth, pose[6:], prev=near, search=True)
+    assert chk.hypotheses > 1 and np.linalg.norm(chk.joints - truth, axis=1).mean() < 3.0
 
 
 def test_fit_on_the_forearm_end_ranks_below_the_hand(frame):

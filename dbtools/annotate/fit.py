@@ -124,7 +124,7 @@ class HandFitter:
 
     # ------------------------------------------------------------------ public
     def fit(self, depth: np.ndarray, angles: np.ndarray, prev: np.ndarray | None = None,
-            mask: np.ndarray | None = None) -> FitResult:
+            mask: np.ndarray | None = None, search: bool = False) -> FitResult:
         """Fit one frame.
 
         Parameters
@@ -133,6 +133,8 @@ class HandFitter:
         angles : (21,) joint angles from the glove (radians), the model's shape prior.
         prev : (27,) the previous frame's fitted pose (its wrist part initialises the fit), or None.
         mask : optional (H, W) hand mask; default the nearest silhouette.
+        search : run the initial search even when the tracked fit is good (a periodic re-check
+            that catches a plausible but wrong track; the jump margin still protects the track).
 
         Returns
         -------
@@ -180,7 +182,7 @@ class HandFitter:
             tracked.flags = self._flags(tracked)
             tracked.hypotheses = 1
         best = tracked
-        if tracked is None or tracked.score < p.retry_score or tracked.flags:
+        if search or tracked is None or tracked.score < p.retry_score or tracked.flags:
             best = self._search(ctx, m, tracked, prev)
         tm["icp"] = (time.perf_counter() - t1) * 1e3
         if p.refine:

@@ -55,6 +55,8 @@ class Annotator:
     segmenter : one of ``SEGMENTERS``.
     max_track_gap : frames the last plausible fit keeps initialising the next ones after
         frames without one (flagged implausible, no hand); then the track is dropped.
+    recheck_every : every this many frames the initial search runs even on a good track and
+        competes with it (0: never).
     max_fallback_jump_mm : in ``auto``, a handseg fit farther than this from the tracked
         wrist is not taken (handseg runs only on some frames there and may re-detect
         another object).
@@ -62,7 +64,7 @@ class Annotator:
 
     def __init__(self, intrinsics: Intrinsics, model: HandModel = DEFAULT_MODEL,
                  params: FitParams | None = None, depth_scale_mm: float | None = None,
-                 segmenter: str = "auto", max_track_gap: int = 5,
+                 segmenter: str = "auto", max_track_gap: int = 5, recheck_every: int = 30,
                  max_fallback_jump_mm: float = 150.0) -> None:
         if segmenter not in SEGMENTERS:
             raise ValueError(f"segmenter must be one of {', '.join(SEGMENTERS)}, got {segmenter!r}")
@@ -70,6 +72,8 @@ class Annotator:
         self.segmenter = segmenter
         self.max_track_gap = int(max_track_gap)
         self.max_fallback_jump_mm = float(max_fallback_jump_mm)
+        self.recheck_every = int(recheck_every)
+        self._n = 0
         self._extractor = None
         self.prev: np.ndarray | None = None
         self._gap = 0
@@ -104,13 +108,15 @@ class Annotator:
         from the track (``max_fallback_jump_mm``).
         """
         res = None
+        self._n += 1
+        recheck = self.recheck_every > 0 and self._n % self.recheck_every == 0
         if self.segmenter in ("auto", "nearest"):
-            res = self.fitter.fit(depth, angles, self.prev)
+            res = self.fitter.fit(depth, angles, self.prev, search=recheck)
             res.init = f"nearest:{res.init}"
         if self.segmenter == "handseg" or (self.segmenter == "auto" and not res.ok):
             m = self._handseg_mask(depth, t_s)
             if m is not None:
-                alt = self.fitter.fit(depth, angles, self.prev, mask=m)
+                alt = self.fitter.fit(depth, angles, self.prev, mask=m, search=recheck)
                 alt.init = f"handseg:{alt.init}"
                 if self.segmenter == "auto" and self.prev is not None and \
                         not np.linalg.norm(alt.pose[3:6] - self.prev[3:6]) <= self.max_fallback_jump_mm:

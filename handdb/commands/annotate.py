@@ -18,7 +18,8 @@ def register(sub) -> None:
     p.add_argument("--preview", type=int, default=0, metavar="N",
                    help="write overlays of N evenly spread frames and worst.png into SESSION/annotate_preview/")
     p.add_argument("--segmenter", choices=("auto", "nearest", "handseg"), default="auto",
-                   help="hand segmentation: handseg with nearest-silhouette fallback (auto), or one of them")
+                   help="hand segmentation: nearest silhouette with a handseg fallback on flagged frames (auto), "
+                   "or one of them")
     p.add_argument("--refine", default="", metavar="NAMES",
                    help="comma-separated joint angles refined around the glove ('default': MCP flexion/"
                    "abduction and thumb TM); empty = none")
