@@ -5,7 +5,7 @@ analytic distance), ``init`` (initial wrist poses from the silhouette),
 ``fit`` (``HandFitter``: point cloud, point-to-plane ICP with a Tukey kernel,
 forearm cut, scoring, tracking with a fallback to the initial search,
 quality flags), ``quality`` (silhouette checks that catch flipped and
-rotated fits), ``refine`` (bounded finger-angle
+rotated fits), ``result`` (flags, ``FitParams``, ``FitResult``), ``refine`` (bounded finger-angle
 refinement), ``render`` (model masks, keypoint projections), ``overlay``
 (preview images), ``table`` (``annotations.parquet``), ``runner``
 (``Annotator``, ``annotate_frames``, ``write_previews``).
