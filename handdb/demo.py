@@ -2,7 +2,7 @@
 
 Simulated: record a training and a test session (simulated camera + the CyberGlove
 emulator on a pty with an injected transport latency and clock drift, each session
-starting and ending with fist / open hand / fist), sync both, build a database with
+starting and ending with fist / open hand / fist), sync and annotate both, build a database with
 low-dispersion sampling from the training session, run SIG and SRC classification,
 SIG pose regression and the robustness suite on the test session, and write one
 report folder (``report.md`` + a self-contained ``report.html``).
@@ -121,6 +121,35 @@ def sync_all(sessions: dict[str, Path]) -> dict[str, dict]:
     return res
 
 
+def annotate_all(out: Path, sessions: dict[str, Path]) -> dict[str, dict]:
+    """``handdb annotate`` on every session at once; joint error of the fits against the truth."""
+    from capture.session import SessionReader
+    from dbtools.annotate import table as AT
+    from dbtools.fk import forward_kinematics
+
+    procs = {}
+    for name, path in sessions.items():
+        log = open(out / f"annotate_{name}.log", "w")
+        cmd = [sys.executable, "-m", "handdb", "annotate", str(path), "--preview", "6"]
+        procs[name] = (subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT), log)
+    res = {}
+    for name, (p, log) in procs.items():
+        code = p.wait()
+        log.close()
+        if code != 0:
+            raise DataError(f"annotating the {name} session failed (exit {code}); log: {out / f'annotate_{name}.log'}")
+        table, _meta = AT.read_annotations(sessions[name] / AT.FILENAME)
+        good = AT.usable(table)
+        truth = SessionReader(sessions[name]).ground_truth()
+        pose_of = dict(zip(truth.frame_seq.tolist(), truth.poses))
+        seqs = [int(q) for q in good["frame_seq"] if int(q) in pose_of]
+        fitted = AT.camera_positions(good.set_index("frame_seq").loc[seqs].reset_index())
+        err = np.linalg.norm(fitted - forward_kinematics(np.array([pose_of[q] for q in seqs])), axis=-1).mean(1)
+        res[name] = {"frames": len(table), "usable": len(good), "flagged": len(table) - len(good),
+                     "joint_mm_mean": float(err.mean()), "joint_mm_p95": float(np.percentile(err, 95))}
+    return res
+
+
 def build_databases(out: Path, sessions: dict[str, Path], epsilon_deg: float, max_n: int) -> dict:
     from dbtools.build import build_database
     from handdb.commands.build import session_frames
@@ -192,7 +221,7 @@ def run_sim(out: Path, workers: int, scheduler: str | None, quick: bool) -> list
     from dbtools.refposes import XU_POSTURES
     from dbtools.report import Report
 
-    steps = Steps(6)
+    steps = Steps(7)
     steps.start("recording a training and a test session in parallel: simulated camera 320x240 @ 30 fps + "
                 "CyberGlove emulator on a pty (real serial driver), glove latency 120 / 80 ms, drift 40 ppm, "
                 "Xu et al.'s eight postures between fist-open-fist gestures")
@@ -206,6 +235,13 @@ def run_sim(out: Path, workers: int, scheduler: str | None, quick: bool) -> list
         print(f"      {name}: offset {s['offset_ms']:.2f} ms (truth {s['truth_offset_ms']:.2f}), drift "
               f"{s['drift_ppm']:.1f} ppm, confidence {s['confidence']:.2f}, {s['frames']} frames")
     steps.done("aligned.parquet, sync.json, sync.png in each session")
+
+    steps.start("annotate: the glove-posed hand model fitted to every depth frame (ICP), wrist pose in camera coordinates")
+    anns = annotate_all(out, sessions)
+    for name, a in anns.items():
+        print(f"      {name}: {a['usable']} of {a['frames']} frames fitted, joint error vs truth mean "
+              f"{a['joint_mm_mean']:.1f} mm, p95 {a['joint_mm_p95']:.1f} mm")
+    steps.done("annotations.parquet and annotate_preview/ in each session")
 
     steps.start("build: low-dispersion sampling of the training session (SIG paper, section 4); test database")
     builds = build_databases(out, sessions, epsilon_deg=0.5, max_n=200 if quick else 400)
@@ -253,6 +289,14 @@ def run_sim(out: Path, workers: int, scheduler: str | None, quick: bool) -> list
                for n, s in syncs.items()])
     for n, p in sessions.items():
         rep.image(p / "sync.png", f"{n} session: openness of glove and camera, before and after alignment")
+    rep.heading("Annotation")
+    rep.paragraph("Each frame's wrist pose fitted by ICP of the glove-posed model to the depth point cloud; "
+                  "joint positions in camera coordinates compared with the simulator's true pose.")
+    rep.table(["session", "frames", "fitted (usable)", "flagged", "joint error mean mm", "p95 mm"],
+              [[n, a["frames"], a["usable"], a["flagged"], f"{a['joint_mm_mean']:.2f}", f"{a['joint_mm_p95']:.2f}"]
+               for n, a in anns.items()])
+    for n, p in sessions.items():
+        rep.image(p / "annotate_preview" / "worst.png", f"{n} session: the worst-fitting frames")
     rep.heading("Database coverage")
     rep.paragraph(f"|Ω| = {s_omega(tr_rep)} usable frames of the training session -> |Λ| = {s['n_lambda']} "
                   f"samples (ε = {s['epsilon']} deg, max {s['max_samples']}); achieved dispersion "
@@ -273,7 +317,8 @@ def run_sim(out: Path, workers: int, scheduler: str | None, quick: bool) -> list
     tq = ", ".join(f"{n} {cls[n]['timings']['query']['median_ms']:.2f} ms" for n in cls["_run"]["methods"]
                    if cls.get(n, {}).get("timings", {}).get("query", {}).get("n"))
     return [str(page), str(md),
-            "sync error vs ground truth: " + ", ".join(f"{n} {s['error_ms']:+.2f} ms" for n, s in syncs.items()),
+            "sync error vs ground truth: " + ", ".join(f"{n} {s['error_ms']:+.2f} ms" for n, s in syncs.items())
+            + "; annotation joint error " + ", ".join(f"{n} {a['joint_mm_mean']:.1f} mm" for n, a in anns.items()),
             f"database: |Ω| {s_omega(tr_rep)} -> |Λ| {s['n_lambda']} (dispersion {s['dispersion']:.2f} deg)",
             f"accuracy: {acc}",
             f"median fingertip error: {tips}" + (f"; SIG5 {b5['median']:.1f} mm" if b5.get("n") else ""),

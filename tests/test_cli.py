@@ -55,7 +55,7 @@ def test_demo_runs_the_whole_flow_and_recovers_the_injected_latency(tmp_path):
     r = subprocess.run([sys.executable, "-m", "handdb", "demo", "--out", str(out), "--quick"],
                        capture_output=True, text=True, timeout=1200)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
-    assert "[6/6]" in r.stdout and "demo finished" in r.stdout
+    assert "[7/7]" in r.stdout and "demo finished" in r.stdout
     summary = json.loads((out / "summary.json").read_text())
     assert len(summary["summary"]) == 5
     page = (out / "report" / "report.html").read_text()
@@ -64,6 +64,7 @@ def test_demo_runs_the_whole_flow_and_recovers_the_injected_latency(tmp_path):
         sync = json.loads((out / "sessions" / name / "sync.json").read_text())
         latency = {"train": 120.0, "test": 80.0}[name]  # injected by the demo's rig files
         assert abs(sync["offset_ms"] + latency) < 2.0, (name, sync["offset_ms"])
+    assert (out / "sessions" / "test" / "annotations.parquet").is_file()
     cls = json.loads((out / "bench_classify" / "results.json").read_text())
     for m in ("sig", "src", "thumb-nn"):
         assert 0.0 <= cls[m]["accuracy"] <= 1.0 and cls[m]["n_queries"] > 0
