@@ -39,7 +39,7 @@ def capsule_template(n_lon: int = 14, n_lat: int = 8) -> tuple[np.ndarray, np.nd
     upper_ring = np.concatenate([np.zeros(len(half), bool), np.ones(len(half), bool)])
     lons = np.linspace(0, 2 * np.pi, n_lon, endpoint=False)
     verts, upper = [], []
-    for lat, up in zip(lats, upper_ring):
+    for lat, up in zip(lats, upper_ring, strict=True):
         for lon in lons:
             verts.append((np.cos(lat) * np.cos(lon), np.sin(lat), np.cos(lat) * np.sin(lon)))
             upper.append(up)

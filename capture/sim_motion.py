@@ -142,7 +142,7 @@ def render_keyframes(keys: list[Keyframe], rate_hz: float = RATE_HZ, seed: int =
 def _init_keys(t0: float, hold: float = 0.8, move: float = 0.45) -> list[Keyframe]:
     fist, open_ = reference_angles("fist"), reference_angles("open")
     keys, t = [], t0
-    for label, a in zip(INIT_LABELS, (fist, open_, fist)):
+    for label, a in zip(INIT_LABELS, (fist, open_, fist), strict=True):
         keys.append(Keyframe(t, a, label, hold=hold))
         t += hold + move
     return keys

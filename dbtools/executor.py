@@ -67,7 +67,7 @@ class Executor(ABC):
     def map(self, fn: Callable[[Any, Any], Any], items: Sequence, shared: Any = None) -> list:
         """``[fn(shared, x) for x in items]``, possibly in parallel."""
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - a default, not an abstract method
         """Release workers (no-op for the serial executor)."""
 
     def describe(self) -> str:

@@ -87,8 +87,8 @@ def reference_angles(name: str) -> np.ndarray:
     if name not in _SHAPES:
         raise KeyError(f"unknown reference pose {name!r}; known: {', '.join(REFERENCE_NAMES)}")
     t, *fingers = _SHAPES[name]
-    deg = dict(zip(ANGLE_DOF[:5], _T[t]))
-    for d, shape in zip(("index", "middle", "ring", "little"), fingers):
+    deg = dict(zip(ANGLE_DOF[:5], _T[t], strict=True))
+    for d, shape in zip(("index", "middle", "ring", "little"), fingers, strict=True):
         flex, abd, pip, dip = _F[shape]
         if d == "middle" and shape == "spread":
             abd = 0  # the middle finger stays on the axis when the hand spreads

@@ -8,16 +8,24 @@ import cv2
 import numpy as np
 
 
-def depth_to_bgr(depth_mm: np.ndarray, near: float | None = None, far: float | None = None) -> np.ndarray:
-    """Colour-map a depth image (H, W) in mm (0 = no reading, drawn black) to BGR uint8."""
+def depth_to_bgr(depth_mm: np.ndarray, near: float | None = None, far: float | None = None, *,
+                 percentiles: tuple[float, float] = (1, 99), colormap: int = cv2.COLORMAP_TURBO,
+                 min_span: float = 1e-6, floor: int = 0) -> np.ndarray:
+    """Colour-map a depth image (H, W) in mm to BGR uint8: near bright, far dark, no reading black.
+
+    ``near``/``far`` default to the given percentiles of the valid depths; the span is at least
+    ``min_span`` mm; valid pixels map to grey levels ``floor``..255 before the colour map.
+    """
     d = np.asarray(depth_mm, dtype=np.float32)
     valid = d > 0
     if not valid.any():
         return np.zeros(d.shape + (3,), np.uint8)
-    lo = float(np.percentile(d[valid], 1)) if near is None else near
-    hi = float(np.percentile(d[valid], 99)) if far is None else far
-    norm = np.clip((d - lo) / max(hi - lo, 1e-6), 0, 1)
-    out = cv2.applyColorMap((255 * (1 - norm)).astype(np.uint8), cv2.COLORMAP_TURBO)
+    lo = float(np.percentile(d[valid], percentiles[0])) if near is None else near
+    hi = float(np.percentile(d[valid], percentiles[1])) if far is None else far
+    hi = max(hi, lo + min_span)
+    g = np.clip(255.0 * (1.0 - (d - lo) / (hi - lo)), floor, 255).astype(np.uint8)
+    g[~valid] = 0
+    out = cv2.applyColorMap(g, colormap)
     out[~valid] = 0
     return out
 

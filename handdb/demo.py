@@ -141,7 +141,7 @@ def annotate_all(out: Path, sessions: dict[str, Path]) -> dict[str, dict]:
         table, _meta = AT.read_annotations(sessions[name] / AT.FILENAME)
         good = AT.usable(table)
         truth = SessionReader(sessions[name]).ground_truth()
-        pose_of = dict(zip(truth.frame_seq.tolist(), truth.poses))
+        pose_of = dict(zip(truth.frame_seq.tolist(), truth.poses, strict=True))
         seqs = [int(q) for q in good["frame_seq"] if int(q) in pose_of]
         fitted = AT.camera_positions(good.set_index("frame_seq").loc[seqs].reset_index())
         err = np.linalg.norm(fitted - forward_kinematics(np.array([pose_of[q] for q in seqs])), axis=-1).mean(1)
@@ -245,7 +245,7 @@ def run_sim(out: Path, workers: int, scheduler: str | None, quick: bool) -> list
 
     steps.start("build: low-dispersion sampling of the training session (SIG paper, section 4); test database")
     builds = build_databases(out, sessions, epsilon_deg=0.5, max_n=200 if quick else 400)
-    tr_rep, te_rep = builds["train"], builds["test"]
+    tr_rep = builds["train"]
     train_db, test_db = Database.open(out / "db" / "train"), Database.open(out / "db" / "test")
     s = tr_rep.sampling
     print(f"      train: |Ω| {s['n_omega']} -> |Λ| {s['n_lambda']}, dispersion {s['dispersion']:.2f} deg; "

@@ -63,7 +63,7 @@ def plot_robustness(results: dict, out: str | Path) -> Path | None:
              if any(v["kind"] == k for v in results[names[0]]["robustness"].values())]
     plt = _plt()
     fig, axes = plt.subplots(1, max(len(kinds), 1), figsize=(4.2 * max(len(kinds), 1), 3.4), squeeze=False)
-    for ax, kind in zip(axes[0], kinds):
+    for ax, kind in zip(axes[0], kinds, strict=False):
         for n in names:
             rob = results[n]["robustness"]
             base = rob.get("none:0", {}).get(key)

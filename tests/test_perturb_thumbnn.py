@@ -81,7 +81,7 @@ def test_noise_and_occlusion_levels():
 
 def _db_of(path, depths, labels):
     with DatabaseWriter(path, sources=["synthetic"]) as w:
-        for i, (d, lab) in enumerate(zip(depths, labels)):
+        for i, (d, lab) in enumerate(zip(depths, labels, strict=True)):
             w.add(id=f"s{i}", label=lab, depth_m=d)
     return Database.open(path)
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-
 from conftest import shared_subdir
+
 from recognizers.sig.signature import PERS, extract_signature
 
 

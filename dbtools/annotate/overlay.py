@@ -11,6 +11,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from dbtools import viz
+
 #: BGR per digit (thumb, index, middle, ring, little)
 DIGIT_BGR = ((0, 0, 255), (0, 200, 0), (255, 120, 0), (0, 200, 255), (255, 0, 255))
 
@@ -20,16 +22,8 @@ def depth_to_bgr(depth_mm: np.ndarray, near_mm: float | None = None, far_mm: flo
 
     The range defaults to the 2nd..60th percentile of valid depths (the hand and what is near it).
     """
-    d = np.asarray(depth_mm, dtype=np.float32)
-    valid = d > 0
-    if not valid.any():
-        return np.zeros(d.shape + (3,), np.uint8)
-    lo = float(np.percentile(d[valid], 2)) if near_mm is None else near_mm
-    hi = float(np.percentile(d[valid], 60)) if far_mm is None else far_mm
-    hi = max(hi, lo + 50.0)
-    g = np.clip(255.0 * (1.0 - (d - lo) / (hi - lo)), 30, 255).astype(np.uint8)
-    g[~valid] = 0
-    return cv2.applyColorMap(g, cv2.COLORMAP_BONE)
+    return viz.depth_to_bgr(depth_mm, near_mm, far_mm, percentiles=(2, 60), colormap=cv2.COLORMAP_BONE,
+                            min_span=50.0, floor=30)
 
 
 def overlay(image: np.ndarray, uv: np.ndarray | None, mask: np.ndarray | None,
