@@ -27,6 +27,16 @@ class Prediction:
     error: str | None = None
 
 
+def release_frames(sample) -> None:
+    """Drop a database sample's cached frames (they are re-read on demand), so that a loop over
+    many samples does not hold them all; plain attributes of other sample types are left alone."""
+    from functools import cached_property
+
+    for k in ("depth_m", "color", "mask"):
+        if isinstance(getattr(type(sample), k, None), cached_property):
+            sample.__dict__.pop(k, None)
+
+
 class FrameError(Exception):
     """Raised inside a recognizer for one bad frame; turned into ``Prediction(error=...)``."""
 
@@ -48,6 +58,23 @@ class Recognizer(ABC):
     @abstractmethod
     def predict_one(self, sample) -> Prediction:
         """Answer one query sample; raise FrameError for a frame it cannot handle."""
+
+    def use_executor(self, executor) -> None:
+        """Let ``fit`` spread per-frame work (signatures, features) over a ``dbtools.executor``."""
+        self._executor = executor
+
+    def map_frames(self, fn: Callable, samples: Sequence) -> list:
+        """``[fn(self, s) for s in samples]``, on the executor given to ``use_executor`` if any.
+        ``fn`` must be a module-level function; it gets a copy of this recognizer in a worker."""
+        ex = getattr(self, "_executor", None)
+        if ex is None or getattr(ex, "workers", 1) <= 1:
+            return [fn(self, s) for s in samples]
+        return ex.map(fn, list(samples), shared=self)
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop("_executor", None)  # a pool does not travel to its own workers
+        return state
 
     def predict(self, samples: Sequence) -> list[Prediction]:
         out = []

@@ -25,7 +25,7 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 
 from dbtools.errors import UserError
-from recognizers.base import FrameError, Prediction, make_method
+from recognizers.base import FrameError, Prediction, make_method, release_frames
 from recognizers.metrics import (
     classification_scores,
     confusion_matrix,
@@ -57,9 +57,7 @@ def predict_timed(rec, sample) -> tuple[Prediction, float]:
     except Exception as e:  # noqa: BLE001 - a bug in one method must not end the run; it is reported
         pred = Prediction(error=f"unexpected {type(e).__name__}: {e}")
     dt = time.perf_counter() - t0
-    sample.__dict__.pop("depth_m", None)  # frames are re-read on demand; do not hold them all
-    sample.__dict__.pop("color", None)
-    sample.__dict__.pop("mask", None)
+    release_frames(sample)
     return pred, dt
 
 
@@ -80,9 +78,9 @@ def parallel_executor(ex) -> Executor:
 
     def run(rec, samples: Iterable, desc: str = "", total: int | None = None):
         items = list(samples)
-        print(f"{desc}: {len(items)} queries on {ex.describe()}", flush=True)
         return ex.map(predict_timed, items, shared=rec)
 
+    run.pool = ex  # run_benchmark also hands it to each method's fit (per-frame features)
     return run
 
 
@@ -192,6 +190,8 @@ def run_benchmark(train_db, test_db, methods: Sequence[str], task: str, out: str
             results[name] = r
             log(f"{name}: {r['fit_error']}")
             continue
+        if getattr(executor, "pool", None) is not None:
+            rec.use_executor(executor.pool)
         t0 = time.perf_counter()
         try:
             rec.fit(train_db)

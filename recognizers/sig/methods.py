@@ -15,7 +15,7 @@ from dataclasses import replace
 
 import numpy as np
 
-from recognizers.base import FrameError, Prediction, Recognizer, register_method
+from recognizers.base import FrameError, Prediction, Recognizer, register_method, release_frames
 
 from .emd import EmdParams
 from .index import IndexParams, SignatureIndex
@@ -61,16 +61,12 @@ class SigRecognizer(Recognizer):
         return sig
 
     def fit(self, db) -> "SigRecognizer":
-        from tqdm import tqdm
-
         sigs, ids, labels, poses = [], [], [], []
         self._fit_errors = Counter()
-        for s in tqdm(db, total=len(db), desc=f"{self.name}: signatures", unit="frame",
-                      disable=None, leave=False):
-            try:
-                sig = self.signature(s)
-            except FrameError as e:
-                self._fit_errors[str(e).split(":")[0]] += 1
+        samples = list(db)
+        for s, (sig, err) in zip(samples, self.map_frames(_signature_or_error, samples), strict=True):
+            if err is not None:
+                self._fit_errors[err.split(":")[0]] += 1
                 continue
             sigs.append(sig)
             ids.append(s.id)
@@ -112,6 +108,17 @@ class SigRecognizer(Recognizer):
         if self._extract_s:
             out["extract_ms_median"] = float(np.median(self._extract_s) * 1e3)
         return out
+
+
+def _signature_or_error(rec: SigRecognizer, sample) -> tuple[np.ndarray | None, str | None]:
+    """(signature, None) or (None, reason) for one database sample; runs in executor workers."""
+    try:
+        sig = extract_signature(_depth_of(sample), rec.sig_params).signature
+    except FrameError as e:
+        return None, str(e)
+    finally:
+        release_frames(sample)
+    return sig, None
 
 
 register_method("sig", lambda **kw: SigRecognizer("sig", speedups=True, **kw))

@@ -22,7 +22,7 @@ from collections import Counter
 
 import numpy as np
 
-from recognizers.base import FrameError, Prediction, Recognizer, register_method
+from recognizers.base import FrameError, Prediction, Recognizer, register_method, release_frames
 from recognizers.src.bof import Codebook
 from recognizers.src.classifiers import LinearSVM, NearestNeighbour, NearestSubspace, SRCClassifier
 from recognizers.src.features import FeatureExtractor, RawFeatures, joint_vector, split_length
@@ -135,15 +135,18 @@ class XuRecognizer(Recognizer):
     def fit(self, db) -> "XuRecognizer":
         raws, labels = [], []
         self.skipped = Counter()
-        for s in db:
-            if s.label is None:
-                self.skipped["no label"] += 1
+        samples = [s for s in db if s.label is not None]
+        self.skipped["no label"] = len(db) - len(samples)
+        for s, (raw, err) in zip(samples, self.map_frames(_raw_or_error, samples), strict=True):
+            if err is not None:
+                self.skipped[err.split(" (")[0]] += 1
                 continue
-            try:
-                raws.append(raw_features_cached(s, self.fx))
-                labels.append(str(s.label))
-            except FrameError as e:
-                self.skipped[str(e).split(" (")[0]] += 1
+            key = _cache_key(s, self.fx)
+            if key is not None:  # computed in a worker: keep it here too (the other Xu methods reuse it)
+                _CACHE.setdefault(key, raw)
+            raws.append(raw)
+            labels.append(str(s.label))
+        self.skipped = Counter({k: v for k, v in self.skipped.items() if v})
         return self.fit_raw(raws, labels)
 
     def predict_raw(self, raw: RawFeatures) -> Prediction:
@@ -155,6 +158,16 @@ class XuRecognizer(Recognizer):
         if not hasattr(self, "model"):
             raise RuntimeError(f"{self.name}: predict before fit")
         return self.predict_raw(raw_features_cached(sample, self.fx))
+
+
+def _raw_or_error(rec: XuRecognizer, sample) -> tuple[RawFeatures | None, str | None]:
+    """(raw features, None) or (None, reason) for one training sample; runs in executor workers."""
+    try:
+        return raw_features_cached(sample, rec.fx), None
+    except FrameError as e:
+        return None, str(e)
+    finally:
+        release_frames(sample)
 
 
 def _factory(name: str, classifier: str, bof_ratio: float):
