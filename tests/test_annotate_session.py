@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from _aligned_truth import write_aligned_truth
 
 from capture.session import SessionReader
-from dbtools import aligned as A
 from dbtools.annotate.fit import FLAG_ALIGNED_EXCLUDED, FLAG_NO_ANGLES
 from dbtools.annotate.table import camera_positions, decode_mask, read_annotations, usable
 from dbtools.database import Database
@@ -23,26 +23,7 @@ GAP, NO_ANGLES = 7, 11  # frame positions given a glove gap / NaN joint angles
 
 
 def _write_aligned(session) -> pd.DataFrame:
-    g = SessionReader(session).ground_truth()
-    n = len(g.frame_seq)
-    hand = g.poses.copy()
-    hand[:, :6] = 0
-    pos = forward_kinematics(hand).reshape(n, -1)
-    flags = np.zeros(n, np.int64)
-    flags[GAP] = A.FLAG_GLOVE_GAP
-    d = {"frame_index": np.arange(n), "frame_seq": g.frame_seq.astype(np.int64),
-         "frame_time_ns": g.frame_host_ns.astype(np.int64), "glove_time_ns": g.frame_host_ns.astype(np.int64),
-         "label": g.labels.astype(str), "flags": flags}
-    for i, c in enumerate(A.ANGLE_COLUMNS):
-        d[c] = g.poses[:, 6 + i]
-        d[c][NO_ANGLES] = np.nan
-    d["wrist_flex"] = 0.0
-    d["wrist_abd"] = 0.0
-    for i, c in enumerate(A.POSITION_COLUMNS):
-        d[c] = pos[:, i]
-    t = pd.DataFrame(d)
-    t.to_parquet(session / "aligned.parquet")
-    return t
+    return write_aligned_truth(session, gap_frames=[GAP], no_angle_frames=[NO_ANGLES])
 
 
 @pytest.fixture(scope="module")

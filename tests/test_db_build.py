@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from _aligned_truth import write_aligned_truth
 
 from capture.session import SessionReader
 from dbtools import aligned as A
@@ -19,27 +20,8 @@ from handdb.cli import main
 
 
 def _write_aligned(session, flag_every: int = 0) -> pd.DataFrame:
-    """aligned.parquet from the simulator's true poses (what a perfect sync would produce)."""
-    g = SessionReader(session).ground_truth()
-    n = len(g.frame_seq)
-    q = g.poses.copy()
-    q[:, :6] = 0
-    pos = forward_kinematics(q).reshape(n, -1)
-    flags = np.zeros(n, np.int64)
-    if flag_every:
-        flags[::flag_every] = A.FLAG_GLOVE_GAP
-    d = {"frame_index": np.arange(n), "frame_seq": g.frame_seq.astype(np.int64),
-         "frame_time_ns": g.frame_host_ns.astype(np.int64), "glove_time_ns": g.frame_host_ns.astype(np.int64),
-         "label": g.labels.astype(str), "flags": flags}
-    for i, c in enumerate(A.ANGLE_COLUMNS):
-        d[c] = g.poses[:, 6 + i]
-    d["wrist_flex"] = 0.0
-    d["wrist_abd"] = 0.0
-    for i, c in enumerate(A.POSITION_COLUMNS):
-        d[c] = pos[:, i]
-    t = pd.DataFrame(d)
-    t.to_parquet(session / "aligned.parquet")
-    return t
+    n = len(SessionReader(session).ground_truth().frame_seq)
+    return write_aligned_truth(session, gap_frames=range(0, n, flag_every) if flag_every else ())
 
 
 @pytest.fixture(scope="module")
