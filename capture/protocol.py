@@ -34,6 +34,17 @@ INIT_HOLD_S, INIT_MOVE_S = 0.8, 0.45
 LEAD_IN_S = 0.5
 
 
+def read_toml(path: str | Path, what: str) -> dict:
+    """A TOML file as a dict; UserError naming the file (a missing ``what`` file, invalid TOML)."""
+    p = Path(path)
+    try:
+        return tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise UserError(f"{p}: {what} file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise UserError(f"{p}: not valid TOML ({e})") from None
+
+
 @dataclass(frozen=True)
 class Prompt:
     """One instruction to the subject: shown at ``t_s``, held until ``t_end_s`` (seconds)."""
@@ -55,13 +66,7 @@ class Protocol:
     @classmethod
     def load(cls, path: str | Path) -> "Protocol":
         p = Path(path)
-        try:
-            d = tomllib.loads(p.read_text())
-        except FileNotFoundError:
-            raise UserError(f"{p}: protocol file not found") from None
-        except tomllib.TOMLDecodeError as e:
-            raise UserError(f"{p}: not valid TOML ({e})") from None
-        return cls.from_dict(d, str(p))
+        return cls.from_dict(read_toml(p, "protocol"), str(p))
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "<dict>") -> "Protocol":

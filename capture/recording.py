@@ -32,9 +32,7 @@ import copy
 import sys
 from pathlib import Path
 
-import tomllib
-
-from capture.protocol import Protocol, build_motion, default_prompts, prompts_from_motion
+from capture.protocol import Protocol, build_motion, default_prompts, prompts_from_motion, read_toml
 from capture.supervisor import DaemonSpec, Supervisor
 from dbtools.errors import UserError
 
@@ -54,12 +52,7 @@ def load_config(path: str | Path | None) -> dict:
     if path is None:
         return cfg
     p = Path(path)
-    try:
-        d = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise UserError(f"{p}: config file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise UserError(f"{p}: not valid TOML ({e})") from None
+    d = read_toml(p, "config")
     for sec, vals in d.items():
         if sec not in cfg or not isinstance(vals, dict):
             raise UserError(f"{p}: unknown section [{sec}] (known: {', '.join(cfg)})")
