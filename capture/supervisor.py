@@ -206,16 +206,20 @@ class Supervisor:
         self._event("start", "recording started", t0_ns=self.t0_ns, end_ns=self.end_ns)
         self._write_manifest("recording")
 
+    def _prompt(self, p: Prompt, shown: bool = True) -> None:
+        if shown:
+            self._say(f">>> {p.text}")
+        self._event("prompt", p.text, label=p.label, t_start_s=p.t_s, t_end_s=p.t_end_s,
+                    t_start_ns=self.t0_ns + int(p.t_s * 1e9), t_end_ns=self.t0_ns + int(p.t_end_s * 1e9),
+                    shown=shown)
+
     def _loop(self) -> None:
         next_prompt, last_manifest, last_line = 0, time.monotonic(), 0.0
         while self._stop_reason is None:
             now_ns = time.monotonic_ns()
             t_rel = (now_ns - self.t0_ns) / 1e9
             while next_prompt < len(self.prompts) and self.prompts[next_prompt].t_s <= t_rel:
-                p = self.prompts[next_prompt]
-                self._say(f">>> {p.text}")
-                self._event("prompt", p.text, label=p.label, t_start_s=p.t_s, t_end_s=p.t_end_s,
-                            t_start_ns=self.t0_ns + int(p.t_s * 1e9), t_end_ns=self.t0_ns + int(p.t_end_s * 1e9))
+                self._prompt(self.prompts[next_prompt])
                 next_prompt += 1
             self._check_daemons()
             if self.end_ns is not None and now_ns >= self.end_ns:
@@ -236,6 +240,12 @@ class Supervisor:
                 self._write_manifest("recording")
                 last_manifest = mono
             time.sleep(0.05)
+        if self.end_ns is not None and self._stop_reason == "every daemon ended":
+            # faster than real time (simulated --fast): the devices covered the whole scripted
+            # timeline before the clock reached its later prompts; log them, marked not shown
+            for p in self.prompts[next_prompt:]:
+                if self.t0_ns + p.t_s * 1e9 < self.end_ns:
+                    self._prompt(p, shown=False)
 
     def _check_daemons(self) -> None:
         for d in self.daemons:

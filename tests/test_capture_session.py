@@ -67,6 +67,9 @@ def test_fast_recording_frames_truth_and_manifest(fast_session):
     assert fi["bytes"] == (fast_session / "camera.mcap").stat().st_size
     kinds = {e["kind"] for e in r.events()}
     assert {"start", "stop", "prompt", "drop", "daemon_start"} <= kinds
+    # however fast the simulated camera ran, every scripted prompt inside the session is logged
+    scripted = [p["label"] for p in man["prompts"] if p["t_s"] < 2.0]
+    assert [e["label"] for e in r.events() if e["kind"] == "prompt"] == scripted
     assert doctor(fast_session) == []
 
 
