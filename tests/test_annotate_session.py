@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from _aligned_truth import write_aligned_truth
+from _sim_session import record_sim
 
 from capture.session import SessionReader
 from dbtools.annotate.fit import FLAG_ALIGNED_EXCLUDED, FLAG_NO_ANGLES
@@ -29,24 +30,7 @@ def _write_aligned(session) -> pd.DataFrame:
 @pytest.fixture(scope="module")
 def session(tmp_path_factory):
     out = tmp_path_factory.mktemp("ann") / "s"
-    assert (
-        main(
-            [
-                "record",
-                str(out),
-                "--camera",
-                "sim",
-                "--glove",
-                "none",
-                "--duration",
-                "1.2",
-                "--fast",
-                "--seed",
-                "7",
-            ]
-        )
-        == 0
-    )
+    assert record_sim(out, "--fast", "--seed", "7", duration=1.2) == 0
     _write_aligned(out)
     return out
 

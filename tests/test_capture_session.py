@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _sim_session import record_sim
 
 from capture.session import SessionReader
 from capture.session_info import doctor, recover_session, session_info
@@ -21,27 +22,11 @@ from handdb.cli import main
 PY = sys.executable
 
 
-def _record(out: Path, *extra: str, duration: float = 2.0) -> int:
-    return main(
-        [
-            "record",
-            str(out),
-            "--camera",
-            "sim",
-            "--glove",
-            "none",
-            "--duration",
-            str(duration),
-            *extra,
-        ]
-    )
-
-
 @pytest.fixture(scope="module")
 def fast_session(tmp_path_factory):
     out = tmp_path_factory.mktemp("rec") / "s"
     assert (
-        _record(
+        record_sim(
             out,
             "--fast",
             "--drop-prob",

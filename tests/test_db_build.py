@@ -8,6 +8,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from _aligned_truth import write_aligned_truth
+from _sim_session import record_sim
 
 from capture.session import SessionReader
 from dbtools import aligned as A
@@ -27,24 +28,7 @@ def _write_aligned(session, flag_every: int = 0) -> pd.DataFrame:
 @pytest.fixture(scope="module")
 def session(tmp_path_factory):
     out = tmp_path_factory.mktemp("sess") / "s1"
-    assert (
-        main(
-            [
-                "record",
-                str(out),
-                "--camera",
-                "sim",
-                "--glove",
-                "none",
-                "--duration",
-                "2",
-                "--fast",
-                "--seed",
-                "4",
-            ]
-        )
-        == 0
-    )
+    assert record_sim(out, "--fast", "--seed", "4") == 0
     _write_aligned(out, flag_every=5)
     return out
 
@@ -93,12 +77,7 @@ def test_build_max_and_positions(session, tmp_path):
 
 def test_build_bad_input(session, tmp_path, capsys):
     bare = tmp_path / "bare"
-    assert (
-        main(
-            ["record", str(bare), "--camera", "sim", "--glove", "none", "--duration", "1", "--fast"]
-        )
-        == 0
-    )
+    assert record_sim(bare, "--fast", duration=1) == 0
     capsys.readouterr()
     assert main(["build", str(tmp_path / "db"), str(session), str(bare)]) == 3
     assert "no aligned.parquet" in capsys.readouterr().err
