@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from functools import lru_cache
 
+import numba as nb
 import numpy as np
 from scipy.spatial import ConvexHull
 
@@ -56,17 +57,49 @@ def capsule_template(n_lon: int = 14, n_lat: int = 8) -> tuple[np.ndarray, np.nd
     return verts, np.array(upper), np.array(tris, dtype=np.uint32)
 
 
-def _frames_for(axes: np.ndarray, ref: np.ndarray) -> np.ndarray:
-    """Rotations (S, 3, 3) whose second column is each axis (S, 3); first column near ``ref``."""
-    y = axes / np.linalg.norm(axes, axis=1, keepdims=True)
-    x = ref - (ref * y).sum(1, keepdims=True) * y
-    bad = np.linalg.norm(x, axis=1) < 1e-6
-    if bad.any():
-        alt = np.where(np.abs(y[bad, 0:1]) < 0.9, [[1.0, 0, 0]], [[0, 0, 1.0]])
-        x[bad] = alt - (alt * y[bad]).sum(1, keepdims=True) * y[bad]
-    x /= np.linalg.norm(x, axis=1, keepdims=True)
-    z = np.cross(x, y)
-    return np.stack([x, y, z], axis=2)
+@nb.njit(cache=True)
+def _capsule_vertices(p0, p1, r0, r1, ref, ellipse, unit, upper, out):
+    """Vertices of tapered capsules into ``out`` (S, V, 3): the template ``unit`` (V, 3) with
+    its cross-section stretched by ``ellipse`` along x, scaled by r0 (lower half) or r1
+    (upper half), the upper half moved by the length along y, then turned into the frame
+    whose y is the axis p0 -> p1 and whose x is ``ref`` made orthogonal to it."""
+    for s in range(p0.shape[0]):
+        ax, ay, az = p1[s, 0] - p0[s, 0], p1[s, 1] - p0[s, 1], p1[s, 2] - p0[s, 2]
+        length = np.sqrt(ax * ax + ay * ay + az * az)
+        yx, yy, yz = ax / length, ay / length, az / length
+        # first column: ref without its component along the axis
+        rx, ry, rz = ref[s, 0], ref[s, 1], ref[s, 2]
+        d = rx * yx + ry * yy + rz * yz
+        xx, xy, xz = rx - d * yx, ry - d * yy, rz - d * yz
+        nx = np.sqrt(xx * xx + xy * xy + xz * xz)
+        if nx < 1e-6:  # ref along the axis: any perpendicular
+            if abs(yx) < 0.9:
+                rx, ry, rz = 1.0, 0.0, 0.0
+            else:
+                rx, ry, rz = 0.0, 0.0, 1.0
+            d = rx * yx + ry * yy + rz * yz
+            xx, xy, xz = rx - d * yx, ry - d * yy, rz - d * yz
+            nx = np.sqrt(xx * xx + xy * xy + xz * xz)
+        xx, xy, xz = xx / nx, xy / nx, xz / nx
+        zx, zy, zz = xy * yz - xz * yy, xz * yx - xx * yz, xx * yy - xy * yx
+        e = ellipse[s]
+        for v in range(unit.shape[0]):
+            r = r1[s] if upper[v] else r0[s]
+            lx = unit[v, 0] * e * r
+            ly = unit[v, 1] * r + (length if upper[v] else 0.0)
+            lz = unit[v, 2] * r
+            out[s, v, 0] = xx * lx + yx * ly + zx * lz + p0[s, 0]
+            out[s, v, 1] = xy * lx + yy * ly + zy * lz + p0[s, 1]
+            out[s, v, 2] = xz * lx + yz * ly + zz * lz + p0[s, 2]
+
+
+@lru_cache(maxsize=64)
+def _capsule_triangles(s: int) -> np.ndarray:
+    """Triangles of S capsules built from the template (read-only, shared between calls)."""
+    unit, _, tris = capsule_template()
+    out = (tris[None] + (np.arange(s, dtype=np.uint32) * len(unit))[:, None, None]).reshape(-1, 3)
+    out.flags.writeable = False
+    return out
 
 
 def capsules(
@@ -80,22 +113,26 @@ def capsules(
     """Vertices (S*V, 3) and triangles of S tapered capsules from p0 to p1 (S, 3).
 
     ``ref`` (S, 3) orients the cross-section; ``ellipse`` (S,) stretches it along ``ref``.
+    Triangles are wound counter-clockwise seen from outside; the triangle array is shared
+    between calls with the same S (read-only).
     """
-    unit, upper, tris = capsule_template()
-    frames = _frames_for(p1 - p0, ref)
-    length = np.linalg.norm(p1 - p0, axis=1)
+    unit, upper, _ = capsule_template()
+    p0 = np.ascontiguousarray(p0, np.float64)
     s = len(p0)
-    u = np.broadcast_to(unit, (s,) + unit.shape).copy()
-    if ellipse is not None:
-        u[:, :, 0] *= ellipse[:, None]
-    radius = np.where(upper[None, :], r1[:, None], r0[:, None])
-    local = u * radius[:, :, None]
-    local[:, :, 1] += upper[None, :] * length[:, None]
-    verts = np.einsum("sij,svj->svi", frames, local) + p0[:, None, :]
-    all_tris = (tris[None] + (np.arange(s, dtype=np.uint32) * len(unit))[:, None, None]).reshape(
-        -1, 3
+    e = np.ones(s) if ellipse is None else np.ascontiguousarray(ellipse, np.float64)
+    out = np.empty((s, len(unit), 3))
+    _capsule_vertices(
+        p0,
+        np.ascontiguousarray(p1, np.float64),
+        np.ascontiguousarray(r0, np.float64),
+        np.ascontiguousarray(r1, np.float64),
+        np.ascontiguousarray(ref, np.float64),
+        e,
+        unit,
+        upper,
+        out,
     )
-    return verts.reshape(-1, 3), all_tris
+    return out.reshape(-1, 3), _capsule_triangles(s)
 
 
 @lru_cache(maxsize=8)

@@ -1,10 +1,14 @@
 """The simulated RGB-D camera: a rendered hand and forearm in front of a cluttered scene.
 
 ``SimRenderer(intrinsics).render(pose)`` returns registered depth (uint16 mm,
-0 = no reading), color (uint8 BGR) and a per-pixel part mask.  The hand is ray
-cast with open3d's ``RaycastingScene`` over the capsule meshes of
-``capture.sim_mesh``, only inside the hand's projected bounding box; the
-static background (a slanted wall and boxes, textured) is precomputed once.
+0 = no reading), color (uint8 BGR) and a per-pixel part mask.  The capsule
+meshes of ``capture.sim_mesh`` are drawn only inside the hand's projected
+bounding box, by a z-buffer rasteriser (``capture.sim_raster``, the default
+``caster="raster"``) or by casting one ray per pixel with open3d's
+``RaycastingScene`` (``caster="raycast"``: the reference the rasteriser is
+tested against, and what a frame with a triangle behind the camera falls back
+to); the static background (a slanted wall and boxes, textured) is precomputed
+once.
 Sensor effects (depth noise growing with z^2, dropout at depth edges,
 millimetre quantisation) come from ``SensorNoise``, or stereo matching errors
 from ``capture.sim_stereo.StereoNoise``; ``hand`` renders a simulated person's
@@ -20,12 +24,19 @@ import open3d as o3d
 
 from capture.sim_hand import SubjectHand
 from capture.sim_mesh import PART_INDEX, PART_NAMES, hand_meshes
+from capture.sim_raster import hand_roi, raster_depth, shade_raster
 from capture.sim_shade import noisy_depth, shade_hits
 from capture.sim_stereo import StereoDepth, StereoNoise
 from dbtools.camera import Intrinsics
 from dbtools.handmodel import DEFAULT_MODEL, HandModel
 
-__all__ = ["PART_NAMES", "SensorNoise", "SimFrame", "SimRenderer"]
+__all__ = ["CASTERS", "PART_NAMES", "SensorNoise", "SimFrame", "SimRenderer"]
+
+#: how the hand is drawn: z-buffer rasteriser or open3d ray casting (the reference)
+CASTERS = ("raster", "raycast")
+#: vertices nearer than this (mm) are behind the camera: left out of the region; a triangle
+#: reaching there sends its frame to the ray caster
+_NEAR_MM = 1.0
 
 _SKIN_BGR = np.array([120.0, 150.0, 205.0])  # light skin tone, BGR
 _FOREARM_BGR = np.array([110.0, 140.0, 195.0])
@@ -79,6 +90,22 @@ def _background(intr: Intrinsics, rng: np.random.Generator) -> tuple[np.ndarray,
     return depth.astype(np.float32), np.clip(color, 0, 255).astype(np.uint8)
 
 
+def _one_mesh(meshes: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """All parts as one mesh: vertices (V, 3) float64, triangles (T, 3) int64 and the part
+    index of each triangle (T,) uint8."""
+    verts, tris, tri_part, base = [], [], [], 0
+    for name, (v, t) in meshes.items():
+        verts.append(v)
+        tris.append(t.astype(np.int64) + base)
+        tri_part.append(np.full(len(t), PART_INDEX[name], np.uint8))
+        base += len(v)
+    return (
+        np.ascontiguousarray(np.concatenate(verts), np.float64),
+        np.concatenate(tris),
+        np.concatenate(tri_part),
+    )
+
+
 class SimRenderer:
     """Render poses of the hand model into registered depth + color + part masks.
 
@@ -92,11 +119,13 @@ class SimRenderer:
     noise : SensorNoise or None
         None (or ``enabled=False``) gives exact depth, rounded to mm.
     nthreads : int
-        Threads for the ray caster (1 = one core; 0 = all).
+        Threads for the ray caster (1 = one core; 0 = all); the rasteriser uses one.
     hand : SubjectHand or None
         The simulated person's hand (``capture.sim_hand``); None renders ``model``'s own.
     stereo : StereoNoise or None
         Stereo depth errors (``capture.sim_stereo``) instead of ``noise``.
+    caster : one of ``CASTERS``
+        ``"raster"`` (default) or ``"raycast"`` (open3d, the reference).
     """
 
     def __init__(
@@ -108,7 +137,11 @@ class SimRenderer:
         nthreads: int = 1,
         hand: SubjectHand | None = None,
         stereo: StereoNoise | None = None,
+        caster: str = "raster",
     ) -> None:
+        if caster not in CASTERS:
+            raise ValueError(f"caster must be one of {', '.join(CASTERS)}, got {caster!r}")
+        self.caster = caster
         self.intrinsics = intrinsics or Intrinsics.default(640, 480)
         self.hand = hand
         self.model = hand.model if hand is not None else model
@@ -117,6 +150,7 @@ class SimRenderer:
         self._rng = np.random.default_rng(seed)
         intr = self.intrinsics
         self._bg_depth, self._bg_color = _background(intr, np.random.default_rng(seed + 7919))
+        self._depth = self._bg_depth.copy()
         v, u = np.mgrid[0 : intr.height, 0 : intr.width].astype(np.float32)
         # ray directions with d_z = 1 through pixel centres, so t_hit is planar depth
         self._rays = np.zeros((intr.height, intr.width, 6), np.float32)
@@ -133,21 +167,6 @@ class SimRenderer:
         self._bg_noisy: list[np.ndarray | None] = [None] * n_bank
         self._stereo = None if stereo is None else StereoDepth(stereo, self.intrinsics, seed)
 
-    def _roi(self, meshes: dict) -> tuple[int, int, int, int] | None:
-        intr = self.intrinsics
-        v = np.concatenate([m[0] for m in meshes.values()])
-        v = v[v[:, 2] > 1.0]
-        if len(v) == 0:
-            return None
-        uv = intr.project(v)
-        u0, v0 = np.floor(uv.min(0)).astype(int) - 2
-        u1, v1 = np.ceil(uv.max(0)).astype(int) + 3
-        u0, v0 = max(u0, 0), max(v0, 0)
-        u1, v1 = min(u1, intr.width), min(v1, intr.height)
-        if u1 <= u0 or v1 <= v0:
-            return None
-        return int(u0), int(v0), int(u1), int(v1)
-
     def render(self, pose: np.ndarray, forearm_dir: np.ndarray | None = None) -> SimFrame:
         """Render one pose (27,) (wrist rotation vector, translation mm, 21 angles)."""
         intr = self.intrinsics
@@ -156,50 +175,75 @@ class SimRenderer:
             meshes = self.hand.meshes(pose, forearm_dir)
         else:
             meshes = hand_meshes(pose, self.model, forearm_dir)
-        depth = self._bg_depth.copy()
+        # all parts as one mesh; the part of a pixel comes from its triangle's index
+        verts, tris, tri_part = _one_mesh(meshes)
+        # the work buffer holds the background outside the last frame's region (put back below)
+        depth = self._depth
         color = self._bg_color.copy()
         parts = np.zeros((intr.height, intr.width), np.uint8)
-        roi = self._roi(meshes)
-        if roi is not None:
-            u0, v0, u1, v1 = roi
-            # all parts as one mesh (one acceleration structure to build and to trace); the
-            # part of a hit comes from its triangle's index
-            verts, tris, tri_part, base = [], [], [], 0
-            for name, (v, t) in meshes.items():
-                verts.append(v)
-                tris.append(t + base)
-                tri_part.append(np.full(len(t), PART_INDEX[name], np.uint8))
-                base += len(v)
-            lut = np.concatenate(tri_part + [np.zeros(1, np.uint8)])
-            scene = o3d.t.geometry.RaycastingScene()
-            scene.add_triangles(
-                o3d.core.Tensor(np.concatenate(verts).astype(np.float32)),
-                o3d.core.Tensor(np.concatenate(tris).astype(np.uint32)),
-            )
-            rays = o3d.core.Tensor(np.ascontiguousarray(self._rays[v0:v1, u0:u1]))
-            hit = scene.cast_rays(rays, nthreads=self.nthreads)
-            # hits in front of the background: depth, part index, Lambert shading with a
-            # light near the camera (one pass, capture.sim_shade)
-            shade_hits(
-                hit["t_hit"].numpy(),
-                hit["primitive_ids"].numpy(),
-                hit["primitive_normals"].numpy(),
-                self._rays[v0:v1, u0:u1],
-                self._inv_norm[v0:v1, u0:u1],
-                depth[v0:v1, u0:u1],
-                parts[v0:v1, u0:u1],
-                color[v0:v1, u0:u1],
-                lut,
-                PART_INDEX["forearm"],
-                _SKIN_BGR,
-                _FOREARM_BGR,
-            )
-        if self._stereo is not None:
-            k = int(self._rng.integers(self._stereo.n_bank))
-            depth_mm = self._stereo.apply(depth, parts, roi, k, self._bg_depth)
-        else:
-            depth_mm = self._apply_noise(depth, roi)
+        u0, v0, u1, v1 = hand_roi(
+            verts, intr.fx, intr.fy, intr.cx, intr.cy, intr.width, intr.height, _NEAR_MM
+        )
+        roi = (u0, v0, u1, v1) if u1 > u0 else None
+        try:
+            if roi is not None:
+                sl = (slice(v0, v1), slice(u0, u1))
+                if self.caster != "raster" or not self._raster(
+                    verts, tris, tri_part, roi, depth[sl], parts[sl], color[sl]
+                ):
+                    self._raycast(verts, tris, tri_part, roi, depth[sl], parts[sl], color[sl])
+            if self._stereo is not None:
+                k = int(self._rng.integers(self._stereo.n_bank))
+                depth_mm = self._stereo.apply(depth, parts, roi, k, self._bg_depth)
+            else:
+                depth_mm = self._apply_noise(depth, roi)
+        finally:
+            if roi is not None:
+                depth[sl] = self._bg_depth[sl]
         return SimFrame(depth=depth_mm, color=color, parts=parts, roi=roi or (0, 0, 0, 0))
+
+    def _raster(self, verts, tris, tri_part, roi, depth, parts, color) -> bool:
+        """Z-buffer the triangles into the region (capture.sim_raster); False (nothing written)
+        when a triangle reaches behind the camera, which the ray caster handles."""
+        intr = self.intrinsics
+        u0, v0, u1, v1 = roi
+        zbuf = np.full((v1 - v0, u1 - u0), np.inf, np.float32)
+        tri_id = np.full((v1 - v0, u1 - u0), -1, np.int32)
+        fx, fy, cx, cy = intr.fx, intr.fy, intr.cx, intr.cy
+        if raster_depth(verts, tris, fx, fy, cx, cy, u0, v0, zbuf, tri_id, _NEAR_MM, True):
+            return False
+        shade_raster(
+            zbuf, tri_id, verts, tris, tri_part, fx, fy, cx, cy, u0, v0, depth, parts, color,
+            PART_INDEX["forearm"], _SKIN_BGR, _FOREARM_BGR,
+        )  # fmt: skip
+        return True
+
+    def _raycast(self, verts, tris, tri_part, roi, depth, parts, color) -> None:
+        """The reference: one open3d ray per pixel centre of the region."""
+        u0, v0, u1, v1 = roi
+        lut = np.concatenate([tri_part, np.zeros(1, np.uint8)])
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(
+            o3d.core.Tensor(verts.astype(np.float32)), o3d.core.Tensor(tris.astype(np.uint32))
+        )
+        rays = o3d.core.Tensor(np.ascontiguousarray(self._rays[v0:v1, u0:u1]))
+        hit = scene.cast_rays(rays, nthreads=self.nthreads)
+        # hits in front of the background: depth, part index, Lambert shading with a
+        # light near the camera (one pass, capture.sim_shade)
+        shade_hits(
+            hit["t_hit"].numpy(),
+            hit["primitive_ids"].numpy(),
+            hit["primitive_normals"].numpy(),
+            self._rays[v0:v1, u0:u1],
+            self._inv_norm[v0:v1, u0:u1],
+            depth,
+            parts,
+            color,
+            lut,
+            PART_INDEX["forearm"],
+            _SKIN_BGR,
+            _FOREARM_BGR,
+        )
 
     def _noisy(self, depth: np.ndarray, k: int, sl: tuple[slice, slice]) -> np.ndarray:
         """Noisy uint16 depth of ``depth`` (the region ``sl`` of the image) with bank entry k."""

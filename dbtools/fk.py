@@ -109,6 +109,20 @@ def _fk_batch(poses, lengths, bases, base_rot, abd_sign, dof, out):
             _fk_one(poses[i], lengths, bases, base_rot, abd_sign, dof, out[i], rw, r, tmp)
 
 
+@nb.njit(cache=True)
+def _fk_serial(poses, lengths, bases, base_rot, abd_sign, dof, out):
+    """``_fk_batch`` on the calling thread: a few poses cost less than waking the pool."""
+    rw = np.empty((3, 3))
+    r = np.empty((3, 3))
+    tmp = np.empty((3, 3))
+    for i in range(poses.shape[0]):
+        _fk_one(poses[i], lengths, bases, base_rot, abd_sign, dof, out[i], rw, r, tmp)
+
+
+#: batches up to this size run on the calling thread (``_fk_serial``)
+_SERIAL_MAX = 64
+
+
 def forward_kinematics(poses: np.ndarray, model: HandModel = DEFAULT_MODEL) -> np.ndarray:
     """Joint and fingertip positions of poses.
 
@@ -128,7 +142,8 @@ def forward_kinematics(poses: np.ndarray, model: HandModel = DEFAULT_MODEL) -> n
     lead = p.shape[:-1]
     flat = np.ascontiguousarray(p.reshape(-1, N_POSE))
     out = np.empty((flat.shape[0], N_POINTS, 3))
-    _fk_batch(flat, model.lengths, model.bases, model.base_rot, model.abd_sign, _DIGIT_DOF, out)
+    kernel = _fk_serial if flat.shape[0] <= _SERIAL_MAX else _fk_batch
+    kernel(flat, model.lengths, model.bases, model.base_rot, model.abd_sign, _DIGIT_DOF, out)
     return out.reshape(lead + (N_POINTS, 3))
 
 
