@@ -59,8 +59,12 @@ def test_clustering_restricts_candidates_and_switching_it_off_does_not():
     # the two-segment ones are not compared
     default = SignatureIndex(sigs)
     assert set(default.candidates(q).tolist()) <= {4, 5, 6, 7}
-    _, _, n_emd = default.query(q, k=2)
+    solve_all = SignatureIndex(sigs, IndexParams(prune=False))  # every candidate solved
+    _, _, n_emd = solve_all.query(q, k=2)
     assert n_emd == len(default.candidates(q, 2)) < len(sigs)
+    # the lower-bound pruning solves no more than that, and answers the same
+    assert default.query(q, k=2)[2] <= n_emd
+    assert np.array_equal(default.query(q, k=2)[0], solve_all.query(q, k=2)[0])
     # tolerance 1 admits the neighbouring count
     tol = SignatureIndex(sigs, IndexParams(cluster_tol=1, centroid=False))
     assert sorted(tol.candidates(q).tolist()) == list(range(10))

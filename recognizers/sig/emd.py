@@ -16,6 +16,10 @@ k_ij = α_abd |π_i - π_j| (+ α_z |z_i - z_j| / z_scale, the depth-aware varia
 k_i0 = (f_i0 / w_i)^2, k_0j = (f_0j / w_j)^2, k_00 = -Δ;  D = (1 - α) EMDx + α C.
 If one signature is empty the denominator is the other's mass; two empty
 signatures are at distance 0.
+
+``nearest`` finds the k nearest entries of a packed database exactly, but
+solves the transport problem only for entries whose lower bound (``lower_bounds``,
+derived in docs/sig-emd.md) does not already exceed the k-th best distance.
 """
 
 from __future__ import annotations
@@ -35,6 +39,8 @@ __all__ = [
     "sig_terms",
     "sig_distance",
     "batch_distances",
+    "lower_bounds",
+    "nearest",
 ]
 
 
@@ -601,3 +607,238 @@ def batch_distances(
         p.alpha_z,
         p.z_scale,
     )
+
+
+# a computed bound is lowered by this much (relative) before it may skip an entry, far more than
+# the rounding of either side (the bound and the solver each sum a few dozen terms)
+_LB_SLACK = 1e-9
+
+
+@numba.njit(cache=True, inline="always")
+def _lower_bound(S, m, w_s, T, t0, n, delta, alpha, alpha_abd, alpha_z, z_scale, col_best, col_hit):
+    """A lower bound of D_SIG(S, T[t0:t0+n]) that needs only the cost matrix, not the plan.
+
+    D·min(w_S, w_T) = (1-α)Δ(w_S+w_T) - Σ_real g_ij f_ij + α U with g_ij = Δ - (1-α)d_ij - α k_ij
+    and U = Σ_i f_i0³/w_i² + Σ_j f_0j³/w_j² (docs/sig-emd.md).  Any plan has
+    Σ g f <= min(Σ_i w_i max_j g_ij⁺, Σ_j w_j max_i g_ij⁺) over the open arcs (d < Δ), and U is at
+    least the mass of the segments with no open arc plus, by Hölder, (R - x)³/R² on each side
+    (R: mass of the segments with an open arc, x <= min(R_S, R_T) the real flow).  -inf where
+    the bound does not apply (an empty side, α outside [0, 1]).
+    """
+    w_t = 0.0
+    for j in range(n):
+        w_t += T[t0 + j, W]
+        col_best[j] = 0.0
+        col_hit[j] = False
+    if m == 0 or n == 0 or w_s <= 0.0 or w_t <= 0.0 or alpha < 0.0 or alpha > 1.0:
+        return -np.inf
+    gain_rows = 0.0
+    reach_s = 0.0  # mass of the rows with an open arc
+    lone_s = 0.0  # ... and of those without (all of it goes to the extra column)
+    for i in range(m):
+        best = 0.0
+        hit = False
+        for j in range(n):
+            d = _dphi(S[i, PHI_A], S[i, PHI_B], T[t0 + j, PHI_A], T[t0 + j, PHI_B])
+            if d < delta:
+                hit = True
+                col_hit[j] = True
+                k = alpha_abd * abs(S[i, PERS] - T[t0 + j, PERS])
+                if alpha_z != 0.0:
+                    k += alpha_z * abs(S[i, Z] - T[t0 + j, Z]) / z_scale
+                g = delta - (1.0 - alpha) * d - alpha * k
+                if g > best:
+                    best = g
+                if g > col_best[j]:
+                    col_best[j] = g
+        gain_rows += best * S[i, W]
+        if hit:
+            reach_s += S[i, W]
+        else:
+            lone_s += S[i, W]
+    gain_cols = 0.0
+    reach_t = 0.0
+    lone_t = 0.0
+    for j in range(n):
+        gain_cols += col_best[j] * T[t0 + j, W]
+        if col_hit[j]:
+            reach_t += T[t0 + j, W]
+        else:
+            lone_t += T[t0 + j, W]
+    x = min(reach_s, reach_t)
+    unmatched = lone_s + lone_t
+    if reach_s > 0.0:
+        unmatched += (reach_s - x) ** 3 / (reach_s * reach_s)
+    if reach_t > 0.0:
+        unmatched += (reach_t - x) ** 3 / (reach_t * reach_t)
+    gain = min(gain_rows, gain_cols)
+    return ((1.0 - alpha) * delta * (w_s + w_t) - gain + alpha * unmatched) / min(w_s, w_t)
+
+
+@numba.njit(cache=True)
+def _lower_bounds(q, data, offsets, cand, delta, alpha, alpha_abd, alpha_z, z_scale):
+    m = q.shape[0]
+    w_s = 0.0
+    for i in range(m):
+        w_s += q[i, W]
+    n_max = 1
+    for k in range(cand.shape[0]):
+        n_max = max(n_max, offsets[cand[k] + 1] - offsets[cand[k]])
+    col_best = np.empty(n_max)
+    col_hit = np.empty(n_max, np.bool_)
+    out = np.empty(cand.shape[0])
+    for k in range(cand.shape[0]):
+        e = cand[k]
+        t0 = offsets[e]
+        out[k] = _lower_bound(
+            q,
+            m,
+            w_s,
+            data,
+            t0,
+            offsets[e + 1] - t0,
+            delta,
+            alpha,
+            alpha_abd,
+            alpha_z,
+            z_scale,
+            col_best,
+            col_hit,
+        )
+    return out
+
+
+@numba.njit(cache=True)
+def _nearest(q, data, offsets, cand, k, prune, delta, alpha, alpha_abd, alpha_z, z_scale):
+    """The k smallest (D, entry) of ``cand`` in that order, and how many pairs were solved.
+
+    With ``prune`` the entries are visited by increasing lower bound, and the visit stops at the
+    first whose bound exceeds the k-th best distance found so far: every entry left has
+    D >= bound > k-th best, so the answer is the one of solving them all.
+    """
+    n_cand = cand.shape[0]
+    kk = min(k, n_cand)
+    top_d = np.empty(max(kk, 1))
+    top_e = np.empty(max(kk, 1), np.int64)
+    if kk <= 0:
+        return top_e[:0], top_d[:0], 0
+    m = q.shape[0]
+    K = m + 1
+    n_max = 1
+    for t in range(n_cand):
+        e = cand[t]
+        n_max = max(n_max, offsets[e + 1] - offsets[e])
+    K = max(K, n_max + 1)
+    ws = _workspace(K)
+    terms = np.zeros(4)
+    if prune:
+        w_s = 0.0
+        for i in range(m):
+            w_s += q[i, W]
+        col_best = np.empty(n_max)
+        col_hit = np.empty(n_max, np.bool_)
+        bound = np.empty(n_cand)
+        for t in range(n_cand):
+            e = cand[t]
+            t0 = offsets[e]
+            lb = _lower_bound(
+                q,
+                m,
+                w_s,
+                data,
+                t0,
+                offsets[e + 1] - t0,
+                delta,
+                alpha,
+                alpha_abd,
+                alpha_z,
+                z_scale,
+                col_best,
+                col_hit,
+            )
+            bound[t] = lb - _LB_SLACK * (1.0 + abs(lb))
+        order = np.argsort(bound)
+    else:
+        bound = np.full(n_cand, -np.inf)
+        order = np.arange(n_cand)
+    filled = 0
+    solved = 0
+    for t in range(n_cand):
+        u = order[t]
+        if filled == kk and bound[u] > top_d[kk - 1]:
+            break  # sorted by bound: no entry left can enter the k best
+        e = cand[u]
+        t0 = offsets[e]
+        n = offsets[e + 1] - t0
+        _pair_ws(q, 0, m, data, t0, n, delta, alpha, alpha_abd, alpha_z, z_scale, terms, ws)
+        solved += 1
+        d = terms[OUT_D]
+        if filled == kk and (d > top_d[kk - 1] or (d == top_d[kk - 1] and e > top_e[kk - 1])):
+            continue
+        # insert (d, e) into the sorted top list (ties by entry index)
+        p = filled if filled < kk else kk - 1
+        while p > 0 and (top_d[p - 1] > d or (top_d[p - 1] == d and top_e[p - 1] > e)):
+            top_d[p] = top_d[p - 1]
+            top_e[p] = top_e[p - 1]
+            p -= 1
+        top_d[p] = d
+        top_e[p] = e
+        if filled < kk:
+            filled += 1
+    return top_e[:kk].copy(), top_d[:kk].copy(), solved
+
+
+def lower_bounds(
+    q: np.ndarray,
+    data: np.ndarray,
+    offsets: np.ndarray,
+    cand: np.ndarray,
+    p: EmdParams = EmdParams(),
+) -> np.ndarray:
+    """Lower bounds of D_SIG between a query and entries ``cand`` of a packed database (see
+    ``batch_distances`` for the layout); -inf where no bound applies."""
+    return _lower_bounds(
+        _as_sig(q),
+        data,
+        offsets,
+        np.ascontiguousarray(cand, np.int64),
+        p.delta,
+        p.alpha,
+        p.alpha_abd,
+        p.alpha_z,
+        p.z_scale,
+    )
+
+
+def nearest(
+    q: np.ndarray,
+    data: np.ndarray,
+    offsets: np.ndarray,
+    cand: np.ndarray,
+    k: int,
+    p: EmdParams = EmdParams(),
+    prune: bool = True,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """The k entries of ``cand`` nearest to ``q`` by D_SIG, ordered by (distance, entry index).
+
+    With ``prune`` only the entries whose lower bound does not exceed the running k-th best
+    distance are solved; the answer is the same as without.
+
+    Returns
+    -------
+    (entries (min(k, K),) int64, distances float64, number of pairs solved)
+    """
+    e, d, solved = _nearest(
+        _as_sig(q),
+        data,
+        offsets,
+        np.ascontiguousarray(cand, np.int64),
+        int(k),
+        bool(prune),
+        p.delta,
+        p.alpha,
+        p.alpha_abd,
+        p.alpha_z,
+        p.z_scale,
+    )
+    return e, d, int(solved)

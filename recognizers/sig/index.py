@@ -9,6 +9,12 @@ Speed-ups (each switchable):
 If the speed-ups leave fewer than ``k`` candidates, the search falls back to
 the whole database, so that a query always gets ``k`` answers.
 
+Independently of those (``prune``, on by default, also for the exhaustive
+search): the candidates are visited by increasing lower bound of the
+dissimilarity (``emd.lower_bounds``), and the transport problem is solved only
+while the bound does not exceed the k-th best distance found so far. This never
+changes the answer, only how many pairs are solved.
+
 The defaults (0.3 radii, exact count, 0.03 turns) were chosen on a validation
 split inside the ASL training part (train 2/3 of it, validate on the last 1/3),
 never on the test queries: there they compare about 11% of the entries and
@@ -21,7 +27,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .emd import EmdParams, batch_distances
+from .emd import EmdParams, nearest
 from .signature import PERS, PHI_M, W
 
 __all__ = ["IndexParams", "SignatureIndex"]
@@ -35,6 +41,7 @@ class IndexParams:
     cluster_tol: int = 0  #: segments
     centroid: bool = True
     centroid_max: float = 0.03  #: turns
+    prune: bool = True  #: skip candidates by the exact lower bound (same answers)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -97,12 +104,9 @@ class SignatureIndex:
 
         Returns
         -------
-        (indices (k,), distances (k,), number of EMDs computed)
+        (indices (k,), distances (k,), number of EMDs computed), ordered by distance and then
+        entry index.
         """
         emd = emd or EmdParams()
         cand = self.candidates(q, k)
-        d = batch_distances(q, self.data, self.offsets, cand, emd)
-        kk = min(k, d.size)
-        part = np.argpartition(d, kk - 1)[:kk] if kk < d.size else np.arange(d.size)
-        part = part[np.lexsort((cand[part], d[part]))]
-        return cand[part], d[part], int(cand.size)
+        return nearest(q, self.data, self.offsets, cand, k, emd, self.params.prune)
