@@ -1,18 +1,23 @@
 """A real-time simulated recording, verified message by message.
 
     .venv/bin/python bench/bench_capture_session.py [--quick] [--duration S] [--glove sim|none]
+        [--rig default|demo] [--busy N]
 
 Records ``handdb record OUT --camera sim --glove G --duration S`` (60 s; 10 s with --quick)
-through the real supervisor and daemons, then checks: frame count (S*30 +- 1), glove count
+through the real supervisor and daemons (``--rig demo``: at 640x480 with the demo's simulated
+subject hand and stereo depth errors; ``--busy N``: N busy processes compete for the CPU
+meanwhile), then checks: frame count (S*30 +- 1), glove count
 (S*100 +- 10, when a glove is recorded), every drop explained by a drop event, every message
 decodes, timestamps monotonic per channel, manifest counts == file counts; and samples each
-daemon's resident memory during the run.  Writes bench/results/capture_session.json.
+daemon's resident memory and CPU time during the run (camera CPU per frame).  Writes
+bench/results/capture_session.json.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -32,6 +37,27 @@ def _rss_mb(pid: int) -> float | None:
     return None
 
 
+def _cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of a process so far."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+#: ``--rig demo``: the camera of the demo's rig (handdb/demo.py) at full size, in real time
+DEMO_RIG = """[camera]
+source = "sim"
+width = 640
+height = 480
+[sim]
+realtime = true
+hand = "random"
+depth_noise = "stereo"
+"""
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
@@ -43,6 +69,8 @@ def main() -> int:
         help="render the simulated camera as fast as possible (nominal timestamps on the "
         "same host timeline) instead of in real time",
     )
+    ap.add_argument("--rig", choices=("default", "demo"), default="default")
+    ap.add_argument("--busy", type=int, default=0, help="busy processes competing meanwhile")
     args = ap.parse_args()
     duration = args.duration or (10.0 if args.quick else 60.0)
     import importlib.util
@@ -54,9 +82,17 @@ def main() -> int:
     from capture.session import SessionReader
     from capture.session_info import doctor, session_info
 
-    res: dict = {"duration_s": duration, "glove": glove, "fast": args.fast}
+    res: dict = {"duration_s": duration, "glove": glove, "fast": args.fast, "rig": args.rig}
+    res["busy_processes"] = args.busy
     with tempfile.TemporaryDirectory() as td:
         out = Path(td) / "session"
+        rig = []
+        if args.rig == "demo":
+            (Path(td) / "rig.toml").write_text(DEMO_RIG)
+            rig = ["--config", str(Path(td) / "rig.toml")]
+        hogs = [
+            subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.busy)
+        ]
         t_start = time.monotonic()
         proc = subprocess.Popen(
             [
@@ -72,21 +108,31 @@ def main() -> int:
                 "--duration",
                 str(duration),
             ]
+            + rig
             + (["--fast"] if args.fast else []),
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
         )
         rss: dict[str, list[float]] = {}
-        while proc.poll() is None:
-            time.sleep(1.0)
-            for name in ("camera", "glove"):
-                try:
-                    pid = json.loads((out / ".status" / f"{name}.json").read_text())["pid"]
-                except (OSError, ValueError, KeyError):
-                    continue
-                v = _rss_mb(pid)
-                if v is not None:
-                    rss.setdefault(name, []).append(v)
+        cpu: dict[str, float] = {}
+        try:
+            while proc.poll() is None:
+                time.sleep(1.0)
+                for name in ("camera", "glove"):
+                    try:
+                        pid = json.loads((out / ".status" / f"{name}.json").read_text())["pid"]
+                    except (OSError, ValueError, KeyError):
+                        continue
+                    v = _rss_mb(pid)
+                    if v is not None:
+                        rss.setdefault(name, []).append(v)
+                    c = _cpu_s(pid)
+                    if c is not None:
+                        cpu[name] = c
+        finally:
+            for h in hogs:
+                h.kill()
+                h.wait()
         err = proc.stderr.read().decode(errors="replace")
         res["record_exit_code"] = proc.returncode
         res["record_wall_s"] = time.monotonic() - t_start
@@ -126,6 +172,12 @@ def main() -> int:
                 if v
             },
             camera_mb=cam["bytes"] / 1e6,
+            # the camera daemon's CPU time at its last sample (<= 1 s before its end), start-up
+            # included, over the frames of the session
+            camera_cpu_s=cpu.get("camera"),
+            camera_cpu_ms_per_frame=(1e3 * cpu["camera"] / max(frames, 1))
+            if "camera" in cpu
+            else None,
             stderr_tail=err[-500:],
         )
         res["pass"] = (

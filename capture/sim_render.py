@@ -20,7 +20,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 
 from capture.sim_hand import SubjectHand
 from capture.sim_mesh import PART_INDEX, PART_NAMES, hand_meshes
@@ -151,13 +150,7 @@ class SimRenderer:
         intr = self.intrinsics
         self._bg_depth, self._bg_color = _background(intr, np.random.default_rng(seed + 7919))
         self._depth = self._bg_depth.copy()
-        v, u = np.mgrid[0 : intr.height, 0 : intr.width].astype(np.float32)
-        # ray directions with d_z = 1 through pixel centres, so t_hit is planar depth
-        self._rays = np.zeros((intr.height, intr.width, 6), np.float32)
-        self._rays[..., 3] = (u - intr.cx) / intr.fx
-        self._rays[..., 4] = (v - intr.cy) / intr.fy
-        self._rays[..., 5] = 1.0
-        self._inv_norm = 1.0 / np.linalg.norm(self._rays[..., 3:6], axis=-1)
+        self._rays: np.ndarray | None = None  # the ray caster's, made at its first use
         # a bank of unit noise fields, cheaper than fresh normals every frame
         n_bank = 6
         self._noise_bank = self._rng.standard_normal((n_bank, intr.height, intr.width)).astype(
@@ -220,6 +213,17 @@ class SimRenderer:
 
     def _raycast(self, verts, tris, tri_part, roi, depth, parts, color) -> None:
         """The reference: one open3d ray per pixel centre of the region."""
+        import open3d as o3d  # only here: the rasteriser does not need it
+
+        intr = self.intrinsics
+        if self._rays is None:
+            v, u = np.mgrid[0 : intr.height, 0 : intr.width].astype(np.float32)
+            # ray directions with d_z = 1 through pixel centres, so t_hit is planar depth
+            self._rays = np.zeros((intr.height, intr.width, 6), np.float32)
+            self._rays[..., 3] = (u - intr.cx) / intr.fx
+            self._rays[..., 4] = (v - intr.cy) / intr.fy
+            self._rays[..., 5] = 1.0
+            self._inv_norm = 1.0 / np.linalg.norm(self._rays[..., 3:6], axis=-1)
         u0, v0, u1, v1 = roi
         lut = np.concatenate([tri_part, np.zeros(1, np.uint8)])
         scene = o3d.t.geometry.RaycastingScene()
