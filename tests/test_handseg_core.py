@@ -169,3 +169,55 @@ def test_extractor_bad_inputs_raise_clear_errors():
         ex.extract(flat, color=np.zeros((240, 320, 3), np.uint8))
     with pytest.raises(HandSegError, match="intrinsics"):
         ex.extract(np.full((100, 100), 2000, np.uint16))
+
+
+def test_lazy_median_is_median_filter_valid_where_read():
+    from dbtools.handseg import median_filter_valid
+    from dbtools.handseg.median import LazyMedian
+
+    rng = np.random.default_rng(4)
+    d = rng.uniform(700, 900, (40, 50)).astype(np.float32)
+    d[rng.random(d.shape) < 0.3] = 0
+    d[:, :6] = 0
+    ref = median_filter_valid(d, 4)
+    lm = LazyMedian(d, 4)
+    assert np.all(lm.values < 0)  # nothing computed yet
+    assert np.array_equal(lm.box(5, 12, 3, 20), ref[5:12, 3:20])
+    assert np.all(lm.values[20:] < 0)  # only the box was filtered
+    assert np.array_equal(lm.full(), ref)
+    # region growing through the lazy filter == on the whole filtered image, and it reads
+    # only a neighbourhood of what it grows
+    scene = np.full((120, 160), 2000.0, np.float32)
+    cv2.circle(scene, (80, 60), 25, 800.0, -1)
+    scene[rng.random(scene.shape) < 0.2] = 0
+    lazy = LazyMedian(scene, 4)
+    a = region_grow(lazy, (80, 60), 70.0, 20.0)
+    b = region_grow(median_filter_valid(scene, 4), (80, 60), 70.0, 20.0)
+    assert np.array_equal(a, b) and a.sum() > 1500
+    done = lazy.values >= 0
+    assert done.sum() < 0.3 * done.size
+    assert np.all(cv2.dilate(a, np.ones((3, 3), np.uint8))[done] | (lazy.values[done] >= 0))
+
+
+def test_extractor_hole_rims_make_no_phantom_near_points():
+    # a far wall with a big hole and a hand-sized disc: with zeros taking part in the median
+    # the hole's rim comes out at ~750 mm, nearer than the hand; the whole-frame extractor's
+    # median uses the valid readings only, so nothing is made between 0 and the surfaces
+    from dbtools.handseg.median import LazyMedian
+
+    intr = Intrinsics(320, 240, 290.0, 290.0, 159.5, 119.5)
+    d = np.full((240, 320), 1500, np.uint16)
+    d[40:200, 20:90] = 0  # a big hole (out of range / absorbing)
+    d[::7, 200:] = 0  # scattered missing readings on the wall
+    cv2.ellipse(d, (220, 120), (20, 27), 0, 0, 360, 1000, -1)
+    plain = median_filter(d.astype(np.float32), 4)
+    assert np.count_nonzero((plain > 0) & (plain < 1000)) > 50
+    valid = LazyMedian(d, 4).full()
+    assert np.all((valid == 0) | (valid >= 1000))
+    for det in ("handloc", "handloc+chamfer"):
+        hm = HandExtractor(intr, work_width=320, detector=det, track=False).extract(d)
+        ys, xs = np.nonzero(hm.mask)
+        assert abs(xs.mean() - 220) < 3 and abs(ys.mean() - 120) < 3, det
+        assert hm.depth_mm == pytest.approx(1000.0) and hm.detected
+    with pytest.raises(ValueError, match="detector"):
+        HandExtractor(intr, detector="nearest")

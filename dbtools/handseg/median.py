@@ -17,7 +17,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-__all__ = ["median_filter_even", "median_filter", "median_filter_valid"]
+__all__ = ["median_filter_even", "median_filter", "median_filter_valid", "LazyMedian"]
 
 
 @nb.njit(cache=True)
@@ -147,29 +147,100 @@ def median_filter_even(depth: np.ndarray) -> np.ndarray:
 
 
 @nb.njit(cache=True)
-def _median_valid(img, k, out):
+def _valid_median_at(img, r, c, k, buf):
+    """Median of the valid (> 0) readings of the k x k window of (r, c), 0 when fewer than
+    half are valid (window anchor and edge replication as ``median_filter``)."""
     h, w = img.shape
     lo = (k - 1) // 2
+    m = 0
+    for dr in range(-lo, k - lo):
+        rr = min(max(r + dr, 0), h - 1)
+        for dc in range(-lo, k - lo):
+            cc = min(max(c + dc, 0), w - 1)
+            v = img[rr, cc]
+            if v > 0:
+                j = m  # insertion into the sorted buffer
+                while j > 0 and buf[j - 1] > v:
+                    buf[j] = buf[j - 1]
+                    j -= 1
+                buf[j] = v
+                m += 1
+    if 2 * m < k * k:
+        return np.float32(0.0)
+    if m % 2 == 0:
+        return np.float32(0.5) * (buf[m // 2 - 1] + buf[m // 2])
+    return buf[m // 2]
+
+
+@nb.njit(cache=True)
+def _median_valid(img, k, out):
+    h, w = img.shape
     buf = np.empty(k * k, dtype=np.float32)
     for r in range(h):
         for c in range(w):
-            m = 0
-            for dr in range(-lo, k - lo):
-                rr = min(max(r + dr, 0), h - 1)
-                for dc in range(-lo, k - lo):
-                    cc = min(max(c + dc, 0), w - 1)
-                    v = img[rr, cc]
-                    if v > 0:
-                        buf[m] = v
-                        m += 1
-            if 2 * m < k * k:
-                out[r, c] = 0.0
-                continue
-            s = np.sort(buf[:m])
-            if m % 2 == 0:
-                out[r, c] = np.float32(0.5) * (s[m // 2 - 1] + s[m // 2])
-            else:
-                out[r, c] = s[m // 2]
+            out[r, c] = _valid_median_at(img, r, c, k, buf)
+
+
+@nb.njit(cache=True)
+def cached_median(img, cache, r, c, k, buf):
+    """``cache[r, c]``, computed first (``_valid_median_at``) while it is still negative."""
+    v = cache[r, c]
+    if v < 0:
+        v = _valid_median_at(img, r, c, k, buf)
+        cache[r, c] = v
+    return v
+
+
+@nb.njit(cache=True)
+def _fill_box(img, cache, y0, y1, x0, x1, k):
+    buf = np.empty(k * k, dtype=np.float32)
+    for r in range(y0, y1):
+        for c in range(x0, x1):
+            if cache[r, c] < 0:
+                cache[r, c] = _valid_median_at(img, r, c, k, buf)
+
+
+class LazyMedian:
+    """``median_filter_valid`` of an image, computed only where it is read.
+
+    Region growing visits the hand and a ring around it, and the seed search a small window:
+    a few thousand of a frame's pixels.  ``values`` holds the filtered value where computed
+    and -1 elsewhere; ``box`` fills a window, ``full`` the whole image; ``region_grow``
+    (``dbtools.handseg.regiongrow``) fills what it visits.  Every value is the one
+    ``median_filter_valid`` gives at that pixel.
+    """
+
+    def __init__(self, depth: np.ndarray, size: int = 4) -> None:
+        d = np.asarray(depth)
+        if d.ndim != 2:
+            raise ValueError(f"depth must be a 2-D image, got shape {d.shape}")
+        if int(size) < 1:
+            raise ValueError(f"median window must be >= 1, got {size}")
+        img = np.ascontiguousarray(d, dtype=np.float32)
+        self.raw = np.where(np.isfinite(img), img, np.float32(0))
+        self.size = int(size)
+        self.values = np.full(self.raw.shape, -1.0, np.float32)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.raw.shape
+
+    def box(self, y0: int, y1: int, x0: int, x1: int) -> np.ndarray:
+        """The filtered window [y0:y1, x0:x1] (a view of ``values``; clipped to the image)."""
+        h, w = self.raw.shape
+        y0, y1, x0, x1 = max(0, y0), min(h, y1), max(0, x0), min(w, x1)
+        if y1 > y0 and x1 > x0:
+            _fill_box(self.raw, self.values, y0, y1, x0, x1, self.size)
+        return self.values[y0:y1, x0:x1]
+
+    def full(self) -> np.ndarray:
+        """The whole filtered image."""
+        h, w = self.raw.shape
+        return self.box(0, h, 0, w)
+
+    def computed(self) -> np.ndarray:
+        """Filtered values where computed, 0 elsewhere (for reading a region's depths)."""
+        return np.maximum(self.values, 0)
 
 
 def median_filter_valid(depth: np.ndarray, size: int = 4) -> np.ndarray:

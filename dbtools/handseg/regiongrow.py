@@ -23,12 +23,17 @@ import cv2
 import numba as nb
 import numpy as np
 
+from dbtools.handseg.median import LazyMedian, cached_median
+
 __all__ = ["region_grow", "wrist_cut", "WristCut"]
 
 
 @nb.njit(cache=True)
-def _grow(depth, sx, sy, t_mean, t_step, max_r2, out):
+def _grow(img, depth, k, sx, sy, t_mean, t_step, max_r2, out):
+    """``depth`` holds the filtered values (negative = not yet computed: ``cached_median``
+    of ``img`` with a k x k window fills them as they are read)."""
     h, w = depth.shape
+    buf = np.empty(max(k * k, 1), np.float32)
     n_max = h * w
     qx = np.empty(n_max, np.int32)
     qy = np.empty(n_max, np.int32)
@@ -36,17 +41,22 @@ def _grow(depth, sx, sy, t_mean, t_step, max_r2, out):
     total = 0.0
     count = 0
     # initial region A: the seed's 8-connected neighbourhood (valid pixels near the seed depth)
-    z0 = depth[sy, sx]
+    z0 = cached_median(img, depth, sy, sx, k, buf)
+    if z0 <= 0:
+        return 0
     for dy in range(-1, 2):
         for dx in range(-1, 2):
             x = sx + dx
             y = sy + dy
-            if 0 <= x < w and 0 <= y < h and depth[y, x] > 0 and abs(depth[y, x] - z0) < t_step:
+            if not (0 <= x < w and 0 <= y < h):
+                continue
+            d = cached_median(img, depth, y, x, k, buf)
+            if d > 0 and abs(d - z0) < t_step:
                 out[y, x] = 1
                 qx[nq] = x
                 qy[nq] = y
                 nq += 1
-                total += depth[y, x]
+                total += d
                 count += 1
     start = 0
     while start < nq:
@@ -62,10 +72,10 @@ def _grow(depth, sx, sy, t_mean, t_step, max_r2, out):
                     y = py + dy
                     if x < 0 or y < 0 or x >= w or y >= h or out[y, x] != 0:
                         continue
-                    d = depth[y, x]
-                    if d <= 0:
-                        continue
                     if (x - sx) * (x - sx) + (y - sy) * (y - sy) > max_r2:
+                        continue
+                    d = cached_median(img, depth, y, x, k, buf)
+                    if d <= 0:
                         continue
                     if abs(d - mean) < t_mean and abs(d - dp) < t_step:
                         out[y, x] = 1
@@ -89,7 +99,8 @@ def region_grow(
 
     Parameters
     ----------
-    depth_mm : (H, W) float32 mm, 0 = no reading.
+    depth_mm : (H, W) float32 mm, 0 = no reading; or a ``LazyMedian`` of the depth, whose
+        filtered values are computed only at the pixels the growth reads.
     seed_xy : (x, y) seed pixel (must have a reading).
     t_mean_mm : threshold on |d(x) - mean depth of A| (eq. 4).
     t_step_mm : threshold on the depth step to the neighbour x is reached from.
@@ -99,14 +110,19 @@ def region_grow(
     -------
     (H, W) uint8 0/1 mask (empty if the seed has no reading).
     """
-    d = np.ascontiguousarray(depth_mm, dtype=np.float32)
+    if isinstance(depth_mm, LazyMedian):
+        img, d, k = depth_mm.raw, depth_mm.values, depth_mm.size
+    else:
+        d = np.ascontiguousarray(depth_mm, dtype=np.float32)
+        d = np.where(d > 0, d, np.float32(0))  # every value "computed": nothing is filtered
+        img, k = d, 1
     h, w = d.shape
     x, y = int(seed_xy[0]), int(seed_xy[1])
     out = np.zeros((h, w), np.uint8)
-    if not (0 <= x < w and 0 <= y < h) or d[y, x] <= 0:
+    if not (0 <= x < w and 0 <= y < h):
         return out
     r2 = float(max_radius_px) ** 2 if max_radius_px else float(h * h + w * w)
-    _grow(d, x, y, float(t_mean_mm), float(t_step_mm), r2, out)
+    _grow(img, d, k, x, y, float(t_mean_mm), float(t_step_mm), r2, out)
     return out
 
 

@@ -14,7 +14,10 @@ What this module adds, each a named parameter of ``SiftParams`` / ``Codebook``
   wording), ``"dense"`` = descriptors on a regular grid (``step`` px, support
   ``scale`` px) at the grid points inside the hand mask.  A hand at 100 px has
   few, unstable DoG extrema, and which ones fire changes between near-identical
-  frames; the grid gives every crop the same sampling of its surface;
+  frames; the grid gives every crop the same sampling of its surface.  ``"dense"``
+  computes the grid at once (``recognizers.src.dsift``: gradients once, orientation
+  planes, separable binning; ~10x faster); ``"dense-opencv"`` gives the same
+  keypoints to ``cv2.SIFT.compute`` one by one (the reference it is tested against);
 * ``mask_color``: pixels outside the depth mask are set to black before SIFT,
   so that background texture does not vote (the paper maps the depth silhouette
   onto the color image for exactly that);
@@ -33,9 +36,13 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
+from recognizers.src.dsift import dense_sift
+
 __all__ = ["SiftParams", "sift_descriptors", "Codebook"]
 
 _SIFT = None
+#: how descriptors are taken (module docstring)
+SIFT_MODES = ("dense", "dense-opencv", "detect")
 
 
 def _sift():
@@ -58,8 +65,8 @@ class SiftParams:
     root: bool = True
 
     def __post_init__(self) -> None:
-        if self.mode not in ("dense", "detect"):
-            raise ValueError(f"sift mode must be 'dense' or 'detect', got {self.mode!r}")
+        if self.mode not in SIFT_MODES:
+            raise ValueError(f"sift mode must be one of {', '.join(SIFT_MODES)}, got {self.mode!r}")
         if self.size < 16:
             raise ValueError(f"sift size must be >= 16 px, got {self.size}")
         if self.step < 1 or self.scale <= 0:
@@ -71,13 +78,15 @@ class SiftParams:
         return asdict(self)
 
 
-def _hand_box(gray: np.ndarray, m: np.ndarray, p: SiftParams) -> tuple[np.ndarray, np.ndarray]:
-    ys, xs = np.nonzero(m)
-    if len(xs) == 0:
+def _hand_box(color: np.ndarray, m: np.ndarray, p: SiftParams) -> tuple[np.ndarray, np.ndarray]:
+    """Gray hand box (longer side ``p.size``) and its mask; only the box is converted to gray."""
+    bx, by, bw, bh = cv2.boundingRect(m)
+    if bw == 0 or bh == 0:
         raise ValueError("empty hand mask on the color image")
-    x0, x1 = max(0, xs.min() - p.margin), min(m.shape[1], xs.max() + p.margin + 1)
-    y0, y1 = max(0, ys.min() - p.margin), min(m.shape[0], ys.max() + p.margin + 1)
-    g = gray[y0:y1, x0:x1]
+    x0, x1 = max(0, bx - p.margin), min(m.shape[1], bx + bw + p.margin)
+    y0, y1 = max(0, by - p.margin), min(m.shape[0], by + bh + p.margin)
+    c = color[y0:y1, x0:x1]
+    g = c if c.ndim == 2 else cv2.cvtColor(np.ascontiguousarray(c), cv2.COLOR_BGR2GRAY)
     mm = m[y0:y1, x0:x1]
     s = float(p.size) / max(g.shape)
     size = (max(1, int(round(g.shape[1] * s))), max(1, int(round(g.shape[0] * s))))
@@ -106,18 +115,20 @@ def sift_descriptors(
         raise ValueError(
             f"color {c.shape[1]}x{c.shape[0]} and mask {m.shape[1]}x{m.shape[0]} differ"
         )
-    gray = c if c.ndim == 2 else cv2.cvtColor(c, cv2.COLOR_BGR2GRAY)
-    g, mm = _hand_box(gray, m, p)
+    g, mm = _hand_box(c, m, p)
     if p.mode == "detect":
         _, des = _sift().detectAndCompute(g, cv2.dilate(mm, np.ones((5, 5), np.uint8)) * 255)
     else:
         ys, xs = np.mgrid[p.step // 2 : g.shape[0] : p.step, p.step // 2 : g.shape[1] : p.step]
         inside = mm[ys, xs] > 0
-        kps = [
-            cv2.KeyPoint(float(x), float(y), float(p.scale))
-            for x, y in zip(xs[inside], ys[inside], strict=True)
-        ]
-        des = _sift().compute(g, kps)[1] if kps else None
+        if p.mode == "dense":
+            des = dense_sift(g, ys[inside], xs[inside], p.scale) if inside.any() else None
+        else:
+            kps = [
+                cv2.KeyPoint(float(x), float(y), float(p.scale))
+                for x, y in zip(xs[inside], ys[inside], strict=True)
+            ]
+            des = _sift().compute(g, kps)[1] if kps else None
     if des is None:
         return np.zeros((0, 128), np.float32)
     des = des.astype(np.float32)
