@@ -13,6 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 
 __all__ = ["Boundary", "trace_boundary", "circ_diff"]
@@ -44,6 +45,66 @@ class Boundary:
         return int(self.points.shape[0])
 
 
+@numba.njit(cache=True)
+def _start_and_offsets(pts, sx, sy, cx, cy, r):
+    """The contour rotated to start at pixel (sx, sy) (or the nearest contour pixel in the
+    city-block metric, first on ties) and its offsets (p - c) / r, (n, 2) float64."""
+    n = pts.shape[0]
+    start = -1
+    for k in range(n):
+        if pts[k, 0] == sx and pts[k, 1] == sy:
+            start = k
+            break
+    if start < 0:  # the leftmost pixel is not on the outer border (cannot happen for a filled mask)
+        best = -1
+        for k in range(n):
+            dist = abs(pts[k, 0] - sx) + abs(pts[k, 1] - sy)
+            if best < 0 or dist < best:
+                best = dist
+                start = k
+    out = np.empty((n, 2), np.int32)
+    xy = np.empty((n, 2), np.float64)
+    for k in range(n):
+        src = (k + start) % n
+        out[k, 0] = pts[src, 0]
+        out[k, 1] = pts[src, 1]
+        xy[k, 0] = (np.float64(pts[src, 0]) - cx) / r
+        xy[k, 1] = (np.float64(pts[src, 1]) - cy) / r
+    return out, xy
+
+
+@numba.njit(cache=True)
+def _orient_and_border(pts, xy, phi, w, h):
+    """Reverse the traversal after index 0 in place if φ winds backwards along it (the signed
+    turn of φ is -1); returns the pixels on the image border."""
+    n = phi.shape[0]
+    turn = 0.0
+    for k in range(n):
+        turn += (phi[(k + 1) % n] - phi[k] + 0.5) % 1.0 - 0.5
+    if turn < 0:
+        lo = 1
+        hi = n - 1
+        while lo < hi:
+            for c in range(2):
+                t = pts[lo, c]
+                pts[lo, c] = pts[hi, c]
+                pts[hi, c] = t
+                u = xy[lo, c]
+                xy[lo, c] = xy[hi, c]
+                xy[hi, c] = u
+            v = phi[lo]
+            phi[lo] = phi[hi]
+            phi[hi] = v
+            lo += 1
+            hi -= 1
+    border = np.empty(n, np.bool_)
+    for k in range(n):
+        x = pts[k, 0]
+        y = pts[k, 1]
+        border[k] = x == 0 or x == w - 1 or y == 0 or y == h - 1
+    return border
+
+
 def trace_boundary(
     mask: np.ndarray, cx: float, cy: float, r: float, bbox: tuple[int, int, int, int] | None = None
 ) -> Boundary:
@@ -64,7 +125,9 @@ def trace_boundary(
     full = np.asarray(mask)
     h, w = full.shape
     x0, y0, x1, y1 = bbox if bbox is not None else (0, 0, w, h)
-    m = (full[y0:y1, x0:x1] > 0).astype(np.uint8)
+    box = full[y0:y1, x0:x1]
+    # findContours reads any non-zero uint8 as silhouette, so a uint8 mask needs no 0/1 copy
+    m = box if box.dtype == np.uint8 else (box > 0).astype(np.uint8)
     if r <= 0:
         raise ValueError(f"inscribed radius must be positive, got {r}")
     contours, _ = cv2.findContours(
@@ -77,22 +140,9 @@ def trace_boundary(
     cols = np.flatnonzero(m[row - y0]) + x0 if y0 <= row < y1 else np.zeros(0, np.int64)
     if cols.size == 0:
         raise ValueError("no silhouette pixel on the row of the palm centre")
-    start_px = (int(cols[0]), row)
-    hit = np.flatnonzero((pts[:, 0] == start_px[0]) & (pts[:, 1] == start_px[1]))
-    if (
-        hit.size == 0
-    ):  # the leftmost pixel is not on the outer border (cannot happen for a filled mask)
-        d = np.abs(pts[:, 0] - start_px[0]) + np.abs(pts[:, 1] - start_px[1])
-        hit = np.array([int(np.argmin(d))])
-    pts = np.roll(pts, -int(hit[0]), axis=0)
-    xy = (pts.astype(np.float64) - np.array([cx, cy])) / r
+    pts, xy = _start_and_offsets(pts, int(cols[0]), row, float(cx), float(cy), float(r))
     phi = ((np.arctan2(xy[:, 1], xy[:, 0]) + np.pi) / (2 * np.pi)) % 1.0
     # direction: the total signed turn of φ along the contour must be +1
-    turn = float(np.sum(circ_diff(np.roll(phi, -1), phi)))
-    if turn < 0:
-        pts = np.concatenate([pts[:1], pts[1:][::-1]])
-        xy = np.concatenate([xy[:1], xy[1:][::-1]])
-        phi = np.concatenate([phi[:1], phi[1:][::-1]])
+    on_border = _orient_and_border(pts, xy, phi, w, h)
     rho = np.hypot(xy[:, 0], xy[:, 1])
-    on_border = (pts[:, 0] == 0) | (pts[:, 0] == w - 1) | (pts[:, 1] == 0) | (pts[:, 1] == h - 1)
     return Boundary(points=pts, phi=phi, rho=rho, on_border=on_border)
