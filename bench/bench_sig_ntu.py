@@ -7,7 +7,7 @@ Database: the signatures of the 500 frames of subjects P1-P5 (``../shared/data/n
 read in place). Queries: the same frames mirrored left-right (a different silhouette for the
 matcher, the same work as a new subject's frame), every frame with --quick 100 of them. A
 query is one call of extraction (localisation, boundary, persistence, signature) plus the
-index search (k = 5, speed-ups on as in ``sig``), timed on one core: thread CPU time (what
+index search (k = 5, speed-ups on with the thresholds of ``sig``, ``methods.SIG_INDEX``), timed on one core: thread CPU time (what
 the method costs; the machine may be shared) and wall time. Reference in the same run: the
 thread CPU time of sorting 200,000 float64 (numpy), printed as the ratio query / reference.
 Writes bench/results/sig_ntu.json.
@@ -33,7 +33,8 @@ from dbtools.datapaths import shared_data_dir  # noqa: E402
 from dbtools.importers.ntu import KINECT_V1_NOMINAL  # noqa: E402
 from recognizers.base import FrameError  # noqa: E402
 from recognizers.sig.emd import EmdParams  # noqa: E402
-from recognizers.sig.index import IndexParams, SignatureIndex  # noqa: E402
+from recognizers.sig.index import SignatureIndex  # noqa: E402
+from recognizers.sig.methods import SIG_INDEX  # noqa: E402
 from recognizers.sig.signature import SigParams, extract_signature  # noqa: E402
 
 F = KINECT_V1_NOMINAL.fx
@@ -66,7 +67,7 @@ def main() -> int:
             sigs.append(extract_signature(d, sp, F).signature)
         except FrameError:
             pass
-    index = SignatureIndex(sigs, IndexParams())
+    index = SignatureIndex(sigs, SIG_INDEX)
     queries = [np.ascontiguousarray(d[:, ::-1]) for d in frames]
     if a.quick:
         queries = queries[:: max(len(queries) // 100, 1)][:100]

@@ -107,3 +107,14 @@ def test_sig_depth_method_uses_the_depth_term():
     # the task switch keeps the depth weight
     depth.set_task("regress")
     assert depth.emd.alpha_z > 0.0 and depth.emd.alpha_abd == 0.0
+
+
+def test_sig_methods_use_generous_index_thresholds():
+    # neighbouring clusters and the centroid threshold at Δ (the paper: generous thresholds)
+    for name in ("sig", "sig-depth"):
+        rec = make_method(name)
+        assert rec.index_params.cluster_tol == 1
+        assert rec.index_params.centroid_max == rec.emd.delta
+    # the depth term is in palm radii, so it takes no mm scale
+    assert make_method("sig-depth").emd.z_scale == 1.0
+    assert make_method("sig-depth").sig_params.z_units == "radii"

@@ -70,9 +70,63 @@ def test_cropped_forearm_cut_by_border_is_the_arm():
 
 def test_depth_term_relative_to_palm():
     d = synth_hand((-60, -120), finger_depths=(0.04, 0.0))  # first finger 40 mm nearer
-    res = extract_signature(d, SigParams(depth_features=True))
+    res = extract_signature(d, SigParams(depth_features=True, z_units="mm", z_ref="median"))
     z = res.signature[res.signature[:, PERS] > 0.5][:, 6]
     assert z.min() == pytest.approx(-40, abs=3) and abs(z.max()) < 3
+    # in palm radii: 40 mm over the circle's metric radius r * Z / f at the palm's 0.8 m
+    rad = extract_signature(d, SigParams(depth_features=True), focal_px=500.0)
+    zr = rad.signature[rad.signature[:, PERS] > 0.5][:, 6]
+    r_mm = rad.circle[2] * 800.0 / 500.0
+    assert zr.min() == pytest.approx(-40.0 / r_mm, abs=3.0 / r_mm) and abs(zr.max()) < 3 / r_mm
+    # the same hand seen with twice the focal length is twice as large in pixels, same metric
+    big = extract_signature(
+        synth_hand(
+            (-60, -120),
+            finger_depths=(0.04, 0.0),
+            radius=44.0,
+            finger_len=2.3,
+            size=(480, 640),
+            centre=(320, 260),
+        ),
+        SigParams(depth_features=True),
+        focal_px=1000.0,
+    )
+    zb = big.signature[big.signature[:, PERS] > 0.5][:, 6]
+    assert zb.min() == pytest.approx(zr.min(), rel=0.15)
+
+
+def test_depth_term_against_the_palm_plane():
+    # the whole hand tilted: depth grows 1 mm per pixel downwards, fingers in the palm's plane
+    d = synth_hand((-60, -120))
+    rows = np.arange(d.shape[0], dtype=np.float32)[:, None]
+    tilted = np.where(d < 2.0, d + (rows - 130.0) * 0.001, d).astype(np.float32)
+    med = extract_signature(tilted, SigParams(depth_features=True, z_units="mm", z_ref="median"))
+    pla = extract_signature(tilted, SigParams(depth_features=True, z_units="mm", z_ref="plane"))
+    zm = med.signature[med.signature[:, PERS] > 0.5][:, 6]
+    zp = pla.signature[pla.signature[:, PERS] > 0.5][:, 6]
+    assert zm.max() < -25  # fingers up the image are nearer than the palm's median
+    assert np.abs(zp).max() < 4  # ... but lie in its plane
+
+
+def test_area_weight_is_the_area_outside_the_circle():
+    # one finger (a bar 0.42 r wide reaching L = 2.5 r from the palm centre) beside long flat
+    # stretches of palm outline: the paper's rectangle counts the whole valley-to-valley
+    # stretch at the finger's height, the area weight the finger's ∫ (ρ - 1) dφ only
+    d = synth_hand((-90,), finger_len=2.5)
+    paper = extract_signature(d, SigParams(weight="paper")).signature
+    area = extract_signature(d, SigParams(weight="area")).signature
+    assert len(paper) == len(area) == 1
+    h, big_l = 0.21, 2.5  # half-width and length in radii; both long sides and the tip, analytic
+    t = np.linspace(1.0, big_l, 20001)
+    side = np.trapezoid((np.hypot(t, h) - 1) * h / (t * t + h * h), t)
+    u = np.linspace(-h, h, 2001)
+    tip = np.trapezoid((np.hypot(big_l, u) - 1) * big_l / (big_l**2 + u * u), u)
+    want = (2 * side + tip) / (2 * np.pi)
+    assert area[0, 5] == pytest.approx(want, rel=0.15)
+    assert paper[0, 5] == pytest.approx((area[0, 1] - area[0, 0]) * (area[0, 3] - 1.0))
+    assert paper[0, 5] > 2 * area[0, 5]
+    with pytest.raises(ValueError, match="weight"):
+        extract_signature(d, SigParams(weight="volume"))
 
 
 @pytest.mark.parametrize(

@@ -11,9 +11,13 @@ from .signature import PERS, PHI_A, PHI_B, PHI_M, RHO_M, SigResult, W, Z
 __all__ = ["draw_sig"]
 
 
-def draw_sig(res: SigResult, depth_m: np.ndarray, out: str | Path, title: str = "") -> Path:
+def draw_sig(
+    res: SigResult, depth_m: np.ndarray, out: str | Path, title: str = "", zoom: bool = True
+) -> Path:
     """Write a PNG with (left) the depth image, silhouette outline, circle, centre and coloured
     segments, and (right) ρ(φ) along the boundary with the kept segments and their numbers.
+    ``zoom``: the left panel shows only the silhouette's surroundings (whole frames hold a small
+    hand), else the whole image.
 
     Returns the path written.
     """
@@ -50,6 +54,11 @@ def draw_sig(res: SigResult, depth_m: np.ndarray, out: str | Path, title: str = 
     ang = res.wrist_phi * 2 * np.pi - np.pi
     ax0.plot([cx, cx + 1.6 * r * np.cos(ang)], [cy, cy + 1.6 * r * np.sin(ang)], "--", color="0.4")
     ax0.set_title(title or "silhouette, circle, segments (grey: arm)")
+    if zoom:  # the hand fills the panel: the mask's box with one palm radius of margin
+        ys, xs = np.nonzero(res.mask)
+        if ys.size:
+            ax0.set_xlim(xs.min() - r, xs.max() + r)
+            ax0.set_ylim(ys.max() + r, ys.min() - r)
     ax0.axis("off")
     rel = (b.phi - res.wrist_phi) % 1.0
     s0 = int(np.argmin(np.abs((rel + 0.5) % 1.0 - 0.5)))  # boundary pixel nearest the wrist
@@ -66,7 +75,7 @@ def draw_sig(res: SigResult, depth_m: np.ndarray, out: str | Path, title: str = 
         ax1.vlines(row[PHI_M], row[RHO_M] - row[PERS], row[RHO_M], color=col, lw=3)
         txt = f"{i}: π={row[PERS]:.2f} w={row[W]:.3f}"
         if row[Z]:
-            txt += f" z={row[Z]:.0f}mm"
+            txt += f" z={row[Z]:.3g}"
         ax1.text(row[PHI_M], row[RHO_M] + 0.05, txt, fontsize=7, color=col, rotation=60)
     for x in (0.2, 0.8):
         ax1.axvline(x, color="0.4", ls=":", lw=1)

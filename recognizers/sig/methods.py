@@ -21,7 +21,15 @@ from .emd import EmdParams
 from .index import IndexParams, SignatureIndex
 from .signature import SigParams, extract_signature
 
-__all__ = ["SigRecognizer"]
+__all__ = ["SigRecognizer", "SIG_INDEX"]
+
+#: the speed-ups as the SIG methods use them: "generous" thresholds, as the paper asks of them
+#: (section 6: "as long as the thresholds are generous ... their values are not critical"):
+#: entries whose count of persistent segments differs by one are compared too (a knuckle whose
+#: persistence sits at ``cluster_pers`` flips the count between two frames of one pose), and
+#: the centroid threshold is the matching tolerance Δ itself (two signatures whose mass centres
+#: are more than Δ apart cannot match most of their mass within Δ)
+SIG_INDEX = IndexParams(cluster_tol=1, centroid_max=EmdParams().delta)
 
 
 def _depth_of(sample) -> np.ndarray:
@@ -55,8 +63,13 @@ class SigRecognizer(Recognizer):
         self.name = name
         self.k = int(k)
         self.sig_params = sig or SigParams(depth_features=depth)
-        self.emd = emd or EmdParams(alpha_z=1.0 if depth else 0.0)
-        self.index_params = replace(index or IndexParams(), speedups=speedups)
+        # the depth term in palm radii (SigParams.z_units) is in the units of the abduction
+        # term |π_i - π_j|, so it takes the same weight and no further scale
+        radii = self.sig_params.z_units == "radii"
+        self.emd = emd or EmdParams(
+            alpha_z=1.0 if depth else 0.0, z_scale=1.0 if radii else EmdParams().z_scale
+        )
+        self.index_params = replace(index or SIG_INDEX, speedups=speedups)
         self.task = "classify"
         self.index: SignatureIndex | None = None
         self._fit_errors: Counter = Counter()

@@ -26,7 +26,7 @@ from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
-from dbtools.handloc import HandLocParams, locate_hand
+from dbtools.handloc import HandLocParams, locate_hand, nominal_focal_px
 from dbtools.silhouette import (
     SegmentationError,
     depth_to_metres,
@@ -70,6 +70,12 @@ class SigParams:
     #: circle by at least this many radii; the flat stretches of palm outline between fingers,
     #: whose valley position is arbitrary, no longer decide the EMD's angular distances
     support_above: float = 0.0
+    #: how a segment's mass w is measured: "paper" (the rectangle (φb ⊖ φa)(ρm - 1) the paper
+    #: uses to approximate the area between the segment and the palm circle) or "area" (that
+    #: area itself, the sum over the segment's pixels of (ρ - 1)⁺ times their step in φ, in
+    #: turn·radii like the rectangle): a thin finger beside a long flat stretch of palm outline
+    #: is not given the mass of the whole stretch
+    weight: str = "area"
     #: beyond the paper: the palm centre is searched only among silhouette pixels within this
     #: depth (m) of the nearest ones, so a wide forearm receding from the camera cannot take the
     #: inscribed circle (0 = the paper's plain maximum)
@@ -84,6 +90,17 @@ class SigParams:
         0.5  #: radii; a border cut at least this long is the forearm leaving the frame
     )
     depth_features: bool = False  #: fill column z (the depth-aware variant)
+    #: units of column z: "mm" (depth offset from the palm in millimetres, compared in the EMD
+    #: after division by ``EmdParams.z_scale``) or "radii" (the offset divided by the palm
+    #: radius in metres at the palm's depth, r·Z/f: the units of ρ and π, so the depth term of
+    #: the extra cost weighs a finger's reach towards the camera like its reach out of the palm
+    #: in the image plane, at any distance and resolution)
+    z_units: str = "radii"
+    #: what column z is measured from: "median" (the median depth inside the palm circle) or
+    #: "plane" (the plane fitted by least squares to the depth inside the palm circle, so that
+    #: a finger extended in the palm's plane has z = 0 however the whole hand is tilted
+    #: towards or away from the camera; only fingers bent out of that plane get z != 0)
+    z_ref: str = "plane"
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -145,9 +162,10 @@ def _flatten_border_runs(b: Boundary, runs: list[np.ndarray]) -> np.ndarray:
     return rho
 
 
-def _segment_depths(depth_m, mask, circle, segs, wrist_phi) -> np.ndarray:
+def _segment_depths(depth_m, mask, circle, segs, focal_px=None, plane=False) -> np.ndarray:
     """Median depth (mm) of the silhouette pixels in each segment's sector outside the palm circle,
-    relative to the median depth inside the circle."""
+    relative to the median depth inside the circle; with ``focal_px``, in palm radii instead
+    (divided by the circle's metric radius r·Z/f at the palm's depth Z)."""
     cx, cy, r = circle
     ys, xs = np.nonzero(mask)
     z = depth_m[ys, xs].astype(np.float64) * 1000.0
@@ -158,12 +176,18 @@ def _segment_depths(depth_m, mask, circle, segs, wrist_phi) -> np.ndarray:
     ph = ((np.arctan2(dy, dx) + np.pi) / (2 * np.pi)) % 1.0
     inside = rr <= 1.0
     palm = float(np.median(z[inside])) if inside.any() else float(np.median(z))
+    if plane and np.count_nonzero(inside) >= 3:  # z - (a dx + b dy + c), fitted inside the circle
+        a = np.stack([dx[inside], dy[inside], np.ones(np.count_nonzero(inside))], 1)
+        coef = np.linalg.lstsq(a, z[inside], rcond=None)[0]
+        z = z - (coef[0] * dx + coef[1] * dy + coef[2]) + palm
     out = np.zeros(len(segs))
     for k, s in enumerate(segs):
         ext = (s.phi_b - s.phi_a) % 1.0
         sel = (((ph - s.phi_a) % 1.0) <= ext) & (rr > 1.0)
         if sel.any():
             out[k] = float(np.median(z[sel])) - palm
+    if focal_px is not None:
+        out /= r * palm / focal_px
     return out
 
 
@@ -232,6 +256,11 @@ def extract_signature(
     runs = _border_runs(b)
     rho_seg = _flatten_border_runs(b, runs)
     labels, pers = segment_boundary(rho_seg, params.tau_size, params.tau_pi, params.tau_value)
+    if params.weight not in ("paper", "area"):
+        raise ValueError(f"SigParams.weight must be 'paper' or 'area', got {params.weight!r}")
+    if params.weight == "area":  # (ρ - 1)⁺ times the pixel's share of the turn, summed per arc
+        dphi = np.abs(circ_diff(np.roll(b.phi, -1), np.roll(b.phi, 1))) / 2.0
+        cum = np.concatenate([[0.0], np.cumsum(np.maximum(rho_seg - 1.0, 0.0) * dphi)])
     segs: list[Segment] = []
     for peak, st, en in segments_from_labels(labels):
         if params.support_above > 0:
@@ -242,6 +271,10 @@ def extract_signature(
         else:
             ob = bool(b.on_border[st:].any() or b.on_border[: en + 1].any())
         rho_m = float(rho_seg[peak])
+        if params.weight == "area":
+            w = cum[en + 1] - cum[st] if st <= en else cum[-1] - cum[st] + cum[en + 1]
+        else:
+            w = ((pb - pa) % 1.0) * max(rho_m - 1.0, 0.0)
         segs.append(
             Segment(
                 peak,
@@ -252,7 +285,7 @@ def extract_signature(
                 float(b.phi[peak]),
                 rho_m,
                 float(pers[peak]),
-                float(((pb - pa) % 1.0) * max(rho_m - 1.0, 0.0)),
+                float(w),
                 ob,
             )
         )
@@ -289,7 +322,16 @@ def extract_signature(
             0.0,
         )
     if params.depth_features and kept:
-        sig[:, Z] = _segment_depths(d, mask, (cx, cy, r), [segs[k] for k in kept], wrist)
+        if params.z_units not in ("mm", "radii"):
+            raise ValueError(f"SigParams.z_units must be 'mm' or 'radii', got {params.z_units!r}")
+        f = None
+        if params.z_units == "radii":
+            f = float(focal_px) if focal_px else nominal_focal_px(mask.shape[1])
+        if params.z_ref not in ("median", "plane"):
+            raise ValueError(f"SigParams.z_ref must be 'median' or 'plane', got {params.z_ref!r}")
+        sig[:, Z] = _segment_depths(
+            d, mask, (cx, cy, r), [segs[k] for k in kept], f, params.z_ref == "plane"
+        )
     return SigResult(
         mask=mask,
         circle=(cx, cy, r),
