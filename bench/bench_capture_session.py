@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -93,6 +94,7 @@ def main() -> int:
         hogs = [
             subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(args.busy)
         ]
+        res["load_average_before"] = os.getloadavg()
         t_start = time.monotonic()
         proc = subprocess.Popen(
             [
@@ -136,6 +138,7 @@ def main() -> int:
         err = proc.stderr.read().decode(errors="replace")
         res["record_exit_code"] = proc.returncode
         res["record_wall_s"] = time.monotonic() - t_start
+        res["load_average_after"] = os.getloadavg()
         r = SessionReader(out)
         t0 = time.monotonic()
         frames = 0
@@ -159,6 +162,13 @@ def main() -> int:
             frames=frames,
             expected_frames=expected,
             drop_events=len(drops),
+            # which frames were dropped (first, last) and why (distinct reasons)
+            dropped_seq_range=[min(e["seq"] for e in drops), max(e["seq"] for e in drops)]
+            if drops
+            else None,
+            drop_reasons=sorted(
+                {re.sub(r"[0-9.]+", "N", str(e.get("message", ""))) for e in drops}
+            ),
             frame_seq_gaps=cam["topics"]["/camera/frame_info"]["seq_gaps"],
             unexplained_drops=expected - frames - len(drops),
             glove_samples=len(gl),

@@ -1,4 +1,4 @@
-"""Per-pixel kernels of the simulated camera (numba): hit shading and the depth sensor noise.
+"""Per-pixel kernels of the simulated camera (numba): hit shading, depth sensor noise, stereo.
 
 They replace chains of whole-array numpy operations (masks, ``where``, fancy indexing, a
 temporary per step) by one pass over the rendered region, which is what keeps the renderer
@@ -11,7 +11,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-__all__ = ["noisy_depth", "shade_hits"]
+__all__ = ["noisy_depth", "shade_hits", "stereo_readout"]
 
 
 @nb.njit(cache=True)
@@ -92,3 +92,46 @@ def noisy_depth(depth, bank, drop, sigma_mm_at_1m, edge_dropout, out):
                 )
                 if jump:
                     out[y, x] = 0
+
+
+@nb.njit(cache=True)
+def stereo_readout(zz, near, lost, noise, holes, fb, noise_scale, step, q, max_disp, jump,
+                   occlusion, out):  # fmt: skip
+    """The stereo model's per-pixel steps after the window operations, in one pass per row.
+
+    In (H, W) arrays of one window: ``zz`` float32 depth seen by the matcher (1e6 = nothing),
+    ``near`` float32 its erosion by the fattening disc, ``lost`` bool thin parts lost,
+    ``noise`` float32 unit matching noise, ``holes`` bool low-confidence blobs.  Scalars
+    (float32): ``fb`` focal length x baseline, ``noise_scale`` disparity noise std, ``step``
+    sub-pixel step, ``q`` matching px per output px, ``max_disp`` largest disparity, ``jump``
+    depth edge.  Writes uint16 mm into ``out`` (0 = no reading): edge fattening (the nearer
+    side bleeds into the farther one), disparity with noise and quantisation, invalid
+    readings, the occlusion shadow (if ``occlusion``: the right camera sees pixel x at
+    x - d, so a nearer pixel further right landing at or left of it hides it) and holes.
+    Every step rounds to float32 as the whole-array float32 formulation does.
+    """
+    h, w = zz.shape
+    big = np.float32(1e6)
+    half = np.float32(0.5)
+    d = np.empty(w, np.float32)
+    bad = np.empty(w, np.bool_)
+    for y in range(h):
+        for x in range(w):
+            z = zz[y, x]
+            nr = near[y, x]
+            if nr < np.float32(z - jump) and nr < big and not lost[y, x]:
+                z = nr
+            dv = np.float32(np.float32(fb / z) + np.float32(noise_scale * noise[y, x]))
+            dv = np.float32(np.float32(np.rint(np.float32(dv / step))) * step)
+            d[x] = dv
+            bad[x] = lost[y, x] or z >= big or np.float32(dv * q) > max_disp or dv <= step
+        run = np.float32(np.inf)  # smallest right-camera position of the pixels right of x
+        for x in range(w - 1, -1, -1):
+            xr = np.float32(np.float32(x) - (np.float32(0.0) if bad[x] else d[x]))
+            hidden = occlusion and run < np.float32(xr - half)
+            run = min(run, xr)
+            if bad[x] or hidden or holes[y, x]:
+                out[y, x] = 0
+            else:
+                v = np.float32(np.rint(np.float32(fb / d[x])))
+                out[y, x] = np.uint16(min(max(v, np.float32(0.0)), np.float32(65535.0)))

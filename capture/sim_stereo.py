@@ -31,6 +31,7 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
+from capture.sim_shade import stereo_readout
 from dbtools.camera import Intrinsics
 
 
@@ -159,28 +160,26 @@ class StereoDepth:
         # 3. edge fattening: the nearer side wins within fatten_px of a depth edge
         zz = np.where(valid & ~lost, z, np.float32(1e6))
         fat = _disc(2 * p.fatten_px / self.q + 1)
-        if fat is not None:
-            near = cv2.erode(zz, fat)
-            # into the farther side only: a lost thin part stays lost
-            bleed = (near < zz - p.edge_jump_mm) & (near < 1e6) & ~lost
-            zz = np.where(bleed, near, zz)
-        # 1. disparity with matching noise, sub-pixel quantisation
-        d = self.fb_out / zz
-        d = d + (p.sigma_disp_px / self.q) * self._noise[k][sl]
-        step = 1.0 / (2 ** int(p.subpixel_bits)) / self.q
-        d = np.round(d / step) * step
-        bad = lost | (zz >= 1e6) | (d * self.q > p.max_disparity_px) | (d <= step)
-        # 4. holes: occlusion shadow (left-right check) and low-confidence blobs
-        if p.occlusion:
-            cols = np.arange(z.shape[1], dtype=np.float32)[None, :]
-            xr = cols - np.where(bad, 0.0, d)
-            # the right camera sees pixel x at x - d; a nearer pixel further right landing at or
-            # left of it hides it
-            right_min = np.minimum.accumulate(xr[:, ::-1], axis=1)[:, ::-1]
-            hidden = np.zeros(z.shape, bool)
-            hidden[:, :-1] = right_min[:, 1:] < xr[:, :-1] - 0.5
-            bad |= hidden
-        bad |= self._holes[k][sl]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            out = np.where(bad, 0.0, self.fb_out / d)
-        return np.clip(np.round(out), 0, 65535).astype(np.uint16)
+        near = zz if fat is None else cv2.erode(zz, fat)
+        # per pixel (capture.sim_shade, one numba pass in float32): the nearer side bleeds
+        # into the farther side only (a lost thin part stays lost); 1. disparity with matching
+        # noise, sub-pixel quantisation, out of range -> 0; 4. holes: the occlusion shadow
+        # (left-right check) and low-confidence blobs
+        f = np.float32
+        out = np.empty(z.shape, np.uint16)
+        stereo_readout(
+            zz,
+            near,
+            lost,
+            self._noise[k][sl],
+            self._holes[k][sl],
+            f(self.fb_out),
+            f(p.sigma_disp_px / self.q),
+            f(1.0 / (2 ** int(p.subpixel_bits)) / self.q),
+            f(self.q),
+            f(p.max_disparity_px),
+            f(p.edge_jump_mm),
+            bool(p.occlusion),
+            out,
+        )
+        return out

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from capture.sim_shade import noisy_depth, shade_hits
+from capture.sim_shade import noisy_depth, shade_hits, stereo_readout
 
 
 def test_shade_hits_matches_numpy():
@@ -58,3 +58,51 @@ def test_noisy_depth_matches_numpy_and_drops_only_edges():
     want[edge & (drop < 0.3)] = 0
     np.testing.assert_array_equal(out, want)
     assert (out == 0).any() and not (out[~edge] == 0).any()
+
+
+def _stereo_numpy(zz, near, lost, noise, holes, fb_out, sig_q, step, q, max_disp, jump, occl):
+    """The stereo readout as whole-array numpy in float32 (edge bleed, disparity, shadow)."""
+    bleed = (near < zz - jump) & (near < 1e6) & ~lost
+    zz = np.where(bleed, near, zz)
+    d = fb_out / zz
+    d = d + sig_q * noise
+    d = np.round(d / step) * step
+    bad = lost | (zz >= 1e6) | (d * q > max_disp) | (d <= step)
+    if occl:
+        cols = np.arange(zz.shape[1], dtype=np.float32)[None, :]
+        xr = cols - np.where(bad, 0.0, d)
+        right_min = np.minimum.accumulate(xr[:, ::-1], axis=1)[:, ::-1]
+        hidden = np.zeros(zz.shape, bool)
+        hidden[:, :-1] = right_min[:, 1:] < xr[:, :-1] - 0.5
+        bad |= hidden
+    bad |= holes
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.where(bad, 0.0, fb_out / d)
+    return np.clip(np.round(out), 0, 65535).astype(np.uint16)
+
+
+def test_stereo_readout_matches_numpy():
+    import cv2
+
+    rng = np.random.default_rng(6)
+    h, w = 45, 260
+    f = np.float32
+    seen = set()
+    for trial in range(6):
+        z = rng.uniform(400, 2500, (h, w)).astype(np.float32)
+        z[:, 90:150] = rng.uniform(400, 700)  # a near block: fattening and a shadow
+        lost = rng.random((h, w)) < 0.05
+        zz = np.where(lost | (rng.random((h, w)) < 0.03), np.float32(1e6), z).astype(np.float32)
+        near = cv2.erode(zz, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7)))
+        noise = rng.standard_normal((h, w)).astype(np.float32)
+        holes = rng.random((h, w)) < 0.02
+        # a matching width that is not a power of two of the output's: constants not exact
+        q = 640 / (601 + trial)
+        args = (467.3 * 75.0, 0.08 / q, 1 / 8 / q, q, 95.0, 25.0)
+        for occl in (True, False):
+            want = _stereo_numpy(zz, near, lost, noise, holes, *args, occl)
+            out = np.empty((h, w), np.uint16)
+            stereo_readout(zz, near, lost, noise, holes, *map(f, args), occl, out)
+            np.testing.assert_array_equal(out, want)
+            seen.add(((want == 0).mean() > 0.02, (want > 0).mean() > 0.5))
+    assert seen == {(True, True)}  # both readings and holes of every kind were exercised
