@@ -14,11 +14,21 @@ fitted recognizer, a codebook) are sent to each worker once, not per item.
 Database samples travel as (database folder, id): workers read rows and frames
 from the folder themselves (a shared file system on a cluster).
 Results come back in input order whatever the backend.
+
+``submit(fn, *args)`` runs one independent job (a report figure) on a worker and returns
+something with ``.result()``; the serial executor runs it at once.
+
+Every parallel executor counts what its workers spent (:attr:`Executor.stats`): tasks, the
+CPU seconds of each task measured in the worker (``time.thread_time``: the task's own
+thread), the sum per worker process and, per map, the busiest worker's CPU (the map's
+critical path if every worker had a core of its own).  ``bench/bench_scaleout.py`` sets these
+beside the wall time, so that a machine without free cores reads as such.
 """
 
 from __future__ import annotations
 
 import os
+import time
 from abc import ABC, abstractmethod
 from typing import Any, Callable, Sequence
 
@@ -90,8 +100,73 @@ def _from_ref(item: Any) -> Any:
     return db[rows[sid]]
 
 
-def _call_with(fn: Callable, shared: Any, chunk: Sequence) -> list:
-    return [fn(shared, _from_ref(x)) for x in chunk]
+def _call_with(fn: Callable, shared: Any, chunk: Sequence) -> tuple[list, int, float, float]:
+    """One task: ``fn`` over a chunk; (results, worker pid, task CPU s, task wall s)."""
+    c0, w0 = time.thread_time(), time.perf_counter()
+    out = [fn(shared, _from_ref(x)) for x in chunk]
+    return out, os.getpid(), time.thread_time() - c0, time.perf_counter() - w0
+
+
+def _timed_job(fn: Callable, args: tuple) -> tuple[Any, int, float, float]:
+    c0, w0 = time.thread_time(), time.perf_counter()
+    out = fn(*args)
+    return out, os.getpid(), time.thread_time() - c0, time.perf_counter() - w0
+
+
+def new_stats() -> dict:
+    """Empty work counters (see :attr:`Executor.stats`)."""
+    return {
+        "maps": 0,
+        "tasks": 0,
+        "jobs": 0,
+        "task_cpu_s": 0.0,
+        "task_wall_s": 0.0,
+        "critical_cpu_s": 0.0,
+        "per_worker_cpu_s": {},
+    }
+
+
+class _Done:
+    """A job that already ran (the serial executor's ``submit``)."""
+
+    def __init__(self, value: Any) -> None:
+        self._value = value
+
+    def result(self) -> Any:
+        return self._value
+
+
+class _TimedJob:
+    """A submitted job whose result also carries the worker's timing (counted on ``result``)."""
+
+    def __init__(self, future: Any, stats: dict) -> None:
+        self._future, self._stats, self._done = future, stats, False
+
+    def result(self) -> Any:
+        value, pid, cpu, wall = self._future.result()
+        if not self._done:
+            self._done = True
+            st = self._stats
+            st["jobs"] += 1
+            st["task_cpu_s"] += cpu
+            st["task_wall_s"] += wall
+            st["critical_cpu_s"] += cpu  # a job runs beside the maps; counted as if alone
+            st["per_worker_cpu_s"][pid] = st["per_worker_cpu_s"].get(pid, 0.0) + cpu
+        return value
+
+
+def _count(stats: dict, parts: list) -> list:
+    """Add one map's task timings to ``stats``; the results, flattened in order."""
+    per_worker: dict[int, float] = {}
+    for _, pid, cpu, wall in parts:
+        stats["tasks"] += 1
+        stats["task_cpu_s"] += cpu
+        stats["task_wall_s"] += wall
+        per_worker[pid] = per_worker.get(pid, 0.0) + cpu
+        stats["per_worker_cpu_s"][pid] = stats["per_worker_cpu_s"].get(pid, 0.0) + cpu
+    stats["maps"] += 1
+    stats["critical_cpu_s"] += max(per_worker.values(), default=0.0)
+    return [r for part in parts for r in part[0]]
 
 
 def _chunks(items: Sequence, n: int) -> list[list]:
@@ -103,10 +178,16 @@ class Executor(ABC):
     """Maps ``fn(shared, item)`` over items; results in input order."""
 
     workers: int = 1
+    #: work counters of the workers (``new_stats``); the serial executor counts nothing
+    stats: dict
 
     @abstractmethod
     def map(self, fn: Callable[[Any, Any], Any], items: Sequence, shared: Any = None) -> list:
         """``[fn(shared, x) for x in items]``, possibly in parallel."""
+
+    def submit(self, fn: Callable, *args: Any) -> Any:
+        """Run ``fn(*args)`` (a module-level function) as one job; ``.result()`` waits for it."""
+        return _Done(fn(*args))
 
     def close(self) -> None:  # noqa: B027 - a default, not an abstract method
         """Release workers (no-op for the serial executor)."""
@@ -122,6 +203,9 @@ class Executor(ABC):
 
 
 class SerialExecutor(Executor):
+    def __init__(self) -> None:
+        self.stats = new_stats()
+
     def map(self, fn, items, shared=None):
         return [fn(shared, x) for x in items]
 
@@ -138,6 +222,7 @@ class ProcessExecutor(Executor):
         self.workers = workers or os.cpu_count() or 1
         self.chunks_per_worker = chunks_per_worker
         self._pool = None
+        self.stats = new_stats()
 
     def _get_pool(self):
         if self._pool is None:
@@ -155,7 +240,10 @@ class ProcessExecutor(Executor):
         chunks = _chunks([_to_ref(x) for x in items], self.workers * self.chunks_per_worker)
         pool = self._get_pool()
         parts = list(pool.map(_call_with, [fn] * len(chunks), [shared] * len(chunks), chunks))
-        return [r for part in parts for r in part]
+        return _count(self.stats, parts)
+
+    def submit(self, fn, *args):
+        return _TimedJob(self._get_pool().submit(_timed_job, fn, args), self.stats)
 
     def close(self) -> None:
         if self._pool is not None:
@@ -164,7 +252,13 @@ class ProcessExecutor(Executor):
 
 
 class DaskExecutor(Executor):
-    """Dask distributed: ``address`` of a running scheduler, or ``local:N`` for a local cluster."""
+    """Dask distributed: ``address`` of a running scheduler, or ``local:N`` for a local cluster.
+
+    A local cluster has N worker processes of one thread each (``processes=True``,
+    ``threads_per_worker=1``), every library in them pinned to one thread.  Each ``map``
+    broadcasts ``shared`` once to every worker and sends the samples as (folder, id) in
+    ``workers * chunks_per_worker`` tasks; the workers read the frames from the folder.
+    """
 
     def __init__(self, address: str, chunks_per_worker: int = 4) -> None:
         try:
@@ -173,9 +267,17 @@ class DaskExecutor(Executor):
             raise UserError("--scheduler needs Dask: pip install 'handdb[dask]'") from None
         self._cluster = None
         if address.startswith("local:"):
-            n = int(address.split(":", 1)[1] or 2)
+            n_text = address.split(":", 1)[1] or "2"
+            if not n_text.isdigit() or int(n_text) < 1:
+                raise UserError(f"--scheduler local:N needs N >= 1 workers, got {address!r}")
+            import logging
+
             self._cluster = LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
+                n_workers=int(n_text),
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=None,
+                silence_logs=logging.ERROR,
             )
             self.client = Client(self._cluster)
         else:
@@ -186,16 +288,24 @@ class DaskExecutor(Executor):
         self.client.run(pin_threads)
         self.workers = max(1, len(self.client.scheduler_info()["workers"]))
         self.chunks_per_worker = chunks_per_worker
+        self.stats = new_stats()
+        self.stats["scatter_s"] = 0.0
 
     def map(self, fn, items, shared=None):
         items = list(items)
         if not items:
             return []
+        t0 = time.perf_counter()
         shared_f = self.client.scatter([shared], broadcast=True)[0] if shared is not None else None
+        self.stats["scatter_s"] += time.perf_counter() - t0
         chunks = _chunks([_to_ref(x) for x in items], self.workers * self.chunks_per_worker)
         futures = [self.client.submit(_call_with, fn, shared_f, c, pure=False) for c in chunks]
         parts = self.client.gather(futures)
-        return [r for part in parts for r in part]
+        del futures, shared_f  # the scattered object is released on the workers
+        return _count(self.stats, parts)
+
+    def submit(self, fn, *args):
+        return _TimedJob(self.client.submit(_timed_job, fn, args, pure=False), self.stats)
 
     def describe(self) -> str:
         return f"DaskExecutor({self.client.scheduler.address}, workers={self.workers})"

@@ -212,6 +212,7 @@ def run_benchmark(
         }
     }
     tip_boxes: dict[str, np.ndarray] = {}
+    figures = []  # confusion figures drawn on the executor's workers, beside the next method
     for name in methods:
         rec = make_method(name, **method_options.get(name, {}))
         rec.set_task(task)
@@ -263,7 +264,8 @@ def run_benchmark(
             cm, labels = confusion_matrix(truth_labels, pl)
             r["confusion"] = {"labels": labels, "matrix": cm.tolist()}
             if task == "classify":
-                png = plot_confusion(cm, labels, out / f"confusion_{name}.png", title=name)
+                png = out / f"confusion_{name}.png"
+                figures.append(_on_pool(executor, plot_confusion, cm, labels, png, name))
                 r["confusion_png"] = png.name
         if task == "regress":
             pp = np.array(
@@ -310,11 +312,25 @@ def run_benchmark(
         if plot_robustness(results, out / "robustness.png") is not None:
             results["_run"]["robustness_png"] = "robustness.png"
     results["_run"]["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S")
+    for job in figures:
+        job.result()
     (out / "results.json").write_text(json.dumps(results, indent=2, default=_json_default))
     from recognizers.report import write_report
 
     write_report(results, out / "report.md")
     return results
+
+
+def _on_pool(executor, fn, *args):
+    """``fn(*args)`` as a job on the executor's pool (``parallel_executor``), else here and now.
+    The job's files are written by a worker: the output folder is on a file system the
+    workers share, like the database folders they read frames from."""
+    pool = getattr(executor, "pool", None)
+    if pool is not None and hasattr(pool, "submit"):
+        return pool.submit(fn, *args)
+    from dbtools.executor import SerialExecutor
+
+    return SerialExecutor().submit(fn, *args)
 
 
 def _best_of(preds, truth_poses, train_pose, k) -> np.ndarray | None:
