@@ -38,7 +38,7 @@ from scipy.spatial.transform import Rotation
 from dbtools.annotate.refine import N_SURFACE_POINTS, surface_agreement, unknown_or
 from dbtools.annotate.surface import HandSurface
 from dbtools.camera import Intrinsics
-from dbtools.handmodel import ANGLE_DOF, DIGITS, HandModel
+from dbtools.handmodel import ANGLE_DOF, ANGLE_LOWER, ANGLE_UPPER, DIGITS, HandModel
 
 #: flexion angles that must be small for a frame to count as an open hand
 _FLEX = tuple(i for i, n in enumerate(ANGLE_DOF) if n.endswith("_flex") and "thumb_tm" not in n)
@@ -125,8 +125,15 @@ def calibrate_hand(
     max_points: int = 250,
     silhouette_weight: float = 0.5,
     max_nfev: int = 30,
+    angle_sigma: float = 0.0,
+    angle_names: tuple[str, ...] = ANGLE_DOF,
 ) -> Calibration:
     """Estimate the subject's hand from open-hand frames (see the module docstring).
+
+    ``angle_sigma`` > 0 (radians: the glove's stated angle error) makes every frame's
+    ``angle_names`` unknowns too, with the glove reading as a Gaussian prior of that
+    spread, bounded by 3 sigma: a glove error in one open-hand frame then bends the
+    model's finger instead of shortening or lengthening it for the whole session.
 
     Returns the base model unchanged (with NaN residuals) when no frame is given.
     """
@@ -150,9 +157,18 @@ def calibrate_hand(
     n_f = len(frames)
     n_bone = 15 * len(_BONE_T)
     n_surf = N_SURFACE_POINTS
-    sizes = [len(d[0]) + n_bone + n_surf for d in data]
     prior_sd = np.array([PRIOR_LOG_SD[0]] * 5 + [PRIOR_LOG_SD[1]] * 5 + [PRIOR_LOG_SD[2]])
     n_x = len(prior_sd)
+    a_idx = np.array([ANGLE_DOF.index(n) for n in angle_names], int) if angle_sigma > 0 else []
+    n_a = len(a_idx)
+    n_w = 6 + n_a  # unknowns of one frame: the wrist correction and its refined angles
+    glove = [np.asarray(f.angles, np.float64) for f in frames]
+
+    def frame_angles(k, xw):
+        a = glove[k].copy()
+        if n_a:
+            a[a_idx] = np.clip(a[a_idx] + xw[6:], ANGLE_LOWER[a_idx], ANGLE_UPPER[a_idx])
+        return a
 
     def frame_res(k, model, xw):
         pts, dt, r0, t0 = data[k]
@@ -160,7 +176,7 @@ def calibrate_hand(
         rot = Rotation.from_rotvec(xw[:3]) * r0
         rm = rot.as_matrix()
         t = t0 + xw[3:6]
-        surf = HandSurface.from_angles(f.angles, model)
+        surf = HandSurface.from_angles(frame_angles(k, xw), model)
         dist = surf.distance((pts - t) @ rm)
         a, b = surf.seg_a, surf.seg_b
         bone = (a[:, None, :] + _BONE_T[None, :, None] * (b - a)[:, None, :]).reshape(-1, 3)
@@ -170,25 +186,28 @@ def calibrate_hand(
         vc = np.clip(uv[:, 1], 0, intr.height - 1)
         out_px = dt[vc.astype(int), uc.astype(int)] + np.abs(uv[:, 0] - uc) + np.abs(uv[:, 1] - vc)
         sil_mm = silhouette_weight * out_px * bc[:, 2] / intr.fx
-        return np.concatenate([dist, sil_mm, surface_agreement(surf, rm, t, f.depth, dt, intr)])
+        out = [dist, sil_mm, surface_agreement(surf, rm, t, f.depth, dt, intr)]
+        return np.concatenate(out + [xw[6:] / angle_sigma] if n_a else out)
 
     def residuals(x):
         model = model_of(x[:n_x], base)
-        parts = [frame_res(k, model, x[n_x + 6 * k : n_x + 6 + 6 * k]) for k in range(n_f)]
+        parts = [frame_res(k, model, x[n_x + n_w * k : n_x + n_w * (k + 1)]) for k in range(n_f)]
         return np.concatenate(parts + [x[:n_x] / prior_sd])
 
-    # sparsity: every residual depends on the shared factors and on its own frame's wrist
+    sizes = [len(d[0]) + n_bone + n_surf + n_a for d in data]
+    # sparsity: every residual depends on the shared factors and on its own frame's unknowns
     n_res = sum(sizes) + n_x
-    sp = lil_matrix((n_res, n_x + 6 * n_f), dtype=np.int8)
+    sp = lil_matrix((n_res, n_x + n_w * n_f), dtype=np.int8)
     row = 0
     for k, m in enumerate(sizes):
         sp[row : row + m, :n_x] = 1
-        sp[row : row + m, n_x + 6 * k : n_x + 6 + 6 * k] = 1
+        sp[row : row + m, n_x + n_w * k : n_x + n_w * (k + 1)] = 1
         row += m
     for j in range(n_x):
         sp[row + j, j] = 1
-    x0 = np.zeros(n_x + 6 * n_f)
-    lim = np.concatenate([np.full(n_x, 0.4), np.tile([0.2, 0.2, 0.2, 30.0, 30.0, 30.0], n_f)])
+    x0 = np.zeros(n_x + n_w * n_f)
+    w_lim = np.concatenate([[0.2, 0.2, 0.2, 30.0, 30.0, 30.0], np.full(n_a, 3.0 * angle_sigma)])
+    lim = np.concatenate([np.full(n_x, 0.4), np.tile(w_lim, n_f)])
     r_before = residuals(x0)
     res = least_squares(
         residuals,
@@ -200,7 +219,12 @@ def calibrate_hand(
         jac_sparsity=sp,
         diff_step=1e-3,
         x_scale=np.concatenate(
-            [np.full(n_x, 0.05), np.tile([0.02, 0.02, 0.02, 2.0, 2.0, 2.0], n_f)]
+            [
+                np.full(n_x, 0.05),
+                np.tile(
+                    np.concatenate([[0.02, 0.02, 0.02, 2.0, 2.0, 2.0], np.full(n_a, 0.05)]), n_f
+                ),
+            ]
         ),
     )
     model = model_of(res.x[:n_x], base)
@@ -230,13 +254,16 @@ def calibrate_from_depth(
     params=None,
     depth_scale_mm: float | None = None,
     rounds: int = 2,
+    glove_sigma_deg: float = 0.0,
 ) -> Calibration:
     """Fit and calibrate in turns: the wrist of every open-hand frame is fitted with the
     current model (``HandFitter``), then the model is re-estimated (``calibrate_hand``).
 
     ``samples`` are ``(frame index, depth (H, W), glove angles (21,))``; frames whose fit
     is flagged are left out.  ``rounds`` alternations (the second refits the wrists with
-    the new size, which moves them).
+    the new size, which moves them).  ``glove_sigma_deg`` > 0: the glove's stated angle
+    error; every frame's joint angles are refined with the reading as their prior
+    (``calibrate_hand``'s ``angle_sigma``).
     """
     from dbtools.annotate.fit import HandFitter
     from dbtools.fk import wrist_matrix
@@ -258,12 +285,15 @@ def calibrate_from_depth(
             frames.append(CalibrationFrame(cloud, w, np.asarray(ang, float), res.mask, int(i), d))
         if not frames:
             break
-        cal = calibrate_hand(frames, intr, model)
+        cal = calibrate_hand(frames, intr, model, angle_sigma=np.deg2rad(glove_sigma_deg))
         if r == 0:
             first_before = cal.residual_before_mm
         model = cal.model
     cal.residual_before_mm = first_before
-    cal.factors = factors_vs(cal.model, base) | {"n_frames": len(cal.frames)}
+    cal.factors = factors_vs(cal.model, base) | {
+        "n_frames": len(cal.frames),
+        "glove_sigma_deg": float(glove_sigma_deg),
+    }
     return cal
 
 

@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import time
 
+import cv2
 import numpy as np
 import open3d as o3d
 from scipy.spatial.transform import Rotation
@@ -86,6 +87,22 @@ def _as_mm(depth: np.ndarray, depth_scale_mm: float | None) -> np.ndarray:
         out = d.astype(np.float32) * np.float32(1000.0)
     out[~np.isfinite(out) | (out < 0)] = 0
     return out
+
+
+def fattened_edge(d: np.ndarray, fatten_px: float, jump_mm: float) -> np.ndarray:
+    """Pixels (H, W) bool within ``fatten_px`` of a surface more than ``jump_mm`` farther.
+
+    A stereo camera's matching window straddling a depth edge matches the nearer
+    surface, so the nearer side bleeds about half the window into the farther side:
+    these pixels carry the hand's depth where the background is.  Dropping them from
+    the hand undoes that (the hand's own edge pixels see only fattened, near pixels
+    within the radius and stay); missing readings (0) are not a farther surface."""
+    r = int(round(fatten_px))
+    if r < 1:
+        return np.zeros(d.shape, bool)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    far = cv2.dilate(d.astype(np.float32), k)
+    return (d > 0) & (far > d + np.float32(jump_mm))
 
 
 def _rigid_inverse(m: np.ndarray) -> np.ndarray:
@@ -169,6 +186,8 @@ class HandFitter:
         except SegmentationError as e:
             return FitResult.failed(FLAG_NO_HAND, f"no hand: {e}")
         m = m & (d > 0)
+        if p.edge_fatten_px > 0:
+            m = m & ~fattened_edge(d, p.edge_fatten_px, p.edge_jump_mm)
         cloud = self._cloud(d, m, strided=mask is None)
         tm["segment"] = (time.perf_counter() - t0) * 1e3
         if len(cloud) < p.min_points:
@@ -205,6 +224,7 @@ class HandFitter:
                 depth=d,
                 surface_weight=p.refine_surface_weight,
                 prior_sigma=np.deg2rad(p.refine_prior_deg) if p.refine_prior_deg > 0 else None,
+                self_occlusion=p.refine_self_occlusion,
             )
             surf2 = HandSurface.from_angles(pose[6:], self.model)
             pts2, nrm2, _ = surf2.sample(p.spacing_mm)
@@ -237,7 +257,10 @@ class HandFitter:
             m, sil = self._silhouette(d, mask)
         except SegmentationError as e:
             return FitResult.failed(FLAG_NO_HAND, f"no hand: {e}")
-        cloud = self._cloud(d, m & (d > 0), strided=mask is None)
+        m = m & (d > 0)
+        if self.params.edge_fatten_px > 0:
+            m = m & ~fattened_edge(d, self.params.edge_fatten_px, self.params.edge_jump_mm)
+        cloud = self._cloud(d, m, strided=mask is None)
         surf = HandSurface.from_angles(pose[6:], self.model)
         pts, nrm, _ = surf.sample(self.params.spacing_mm)
         r = self._score(wrist_matrix(pose), surf, pts, nrm, cloud, d, sil, "given")

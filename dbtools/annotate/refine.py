@@ -29,7 +29,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from dbtools.annotate.surface import HandSurface
+from dbtools.annotate.surface import HandSurface, palm_hull
 from dbtools.camera import Intrinsics
 from dbtools.handmodel import ANGLE_LOWER, ANGLE_UPPER, DIGITS, DOF_INDEX, N_WRIST, HandModel
 
@@ -69,21 +69,49 @@ def unknown_or(sil: np.ndarray, depth: np.ndarray | None, reach_px: int = 15) ->
     return (sil.astype(bool) | (near & (np.asarray(depth) <= 0))).astype(np.uint8)
 
 
-def surface_agreement(
-    surf: HandSurface,
-    rm: np.ndarray,
-    t: np.ndarray,
-    depth: np.ndarray | None,
-    dt: np.ndarray,
-    intr: Intrinsics,
-) -> np.ndarray:
-    """Model -> data: each visible point of the capsules against the observed depth (mm),
-    ``SURFACE_CAP_MM`` where it lies over free space outside the silhouette, 0 where it is
-    hidden or has no reading: (``N_SURFACE_POINTS``,), 0 for the points facing away.
+#: a model point this much (mm) behind another part of the model along its ray is hidden
+SELF_OCCLUSION_MM = 4.0
+_OCC_T = np.linspace(0.0, 1.0, 6)
 
-    ``rm``, ``t``: the wrist rotation (3x3) and position (mm); ``depth`` (H, W) mm;
-    ``dt`` the distance (px) to the observed silhouette.  Without this term a model
-    part may float over free space or grow (calibration) at no cost."""
+
+def self_occluded(pc: np.ndarray, surf: HandSurface, rm: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Which model points ``pc`` (N, 3, camera frame, mm) are hidden from the camera by
+    another part of the model (a finger curled behind the palm or behind another finger):
+    their line of sight enters a capsule (spheres along its axis) or the palm slab more
+    than ``SELF_OCCLUSION_MM`` before reaching them.  (N,) bool.
+
+    Such points carry no depth evidence: the observed depth there belongs to the part in
+    front, so comparing them with it would pull the hidden part onto the visible one."""
+    n = np.linalg.norm(pc, axis=1)
+    u = pc / np.maximum(n, 1e-9)[:, None]
+    s_max = n - SELF_OCCLUSION_MM
+    a, b = surf.seg_a, surf.seg_b
+    c = (a[:, None, :] + _OCC_T[None, :, None] * (b - a)[:, None, :]).reshape(-1, 3) @ rm.T + t
+    r = (surf.seg_ra[:, None] + _OCC_T[None, :] * (surf.seg_rb - surf.seg_ra)[:, None]).reshape(-1)
+    tc = u @ c.T  # (N, C) ray parameter of each sphere centre's closest approach
+    d2 = (c * c).sum(1)[None, :] - tc * tc
+    h2 = r[None, :] ** 2 - d2
+    enter = tc - np.sqrt(np.maximum(h2, 0.0))
+    occ = ((h2 > 0) & (enter < s_max[:, None]) & (tc > 0)).any(1)
+    # the palm slab: a convex polytope, ray entry / exit over its planes (camera frame)
+    _, _, planes = palm_hull(surf.model)
+    nc = planes[:, :3] @ rm.T
+    dc = planes[:, 3] - nc @ t
+    den = u @ nc.T  # (N, F)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lim = -dc[None, :] / den
+    s_in = np.where(den < 0, lim, 0.0).max(1)
+    s_out = np.minimum(np.where(den > 0, lim, np.inf).min(1), s_max)
+    outside_par = ((np.abs(den) < 1e-12) & (dc[None, :] > 0)).any(1)
+    occ |= (s_in < s_out) & ~outside_par
+    return occ
+
+
+def surface_points(
+    surf: HandSurface, rm: np.ndarray, t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The capsules' surface points and outward normals (``N_SURFACE_POINTS``, 3) in the
+    camera frame (``rm``, ``t``: wrist rotation 3x3 and position mm)."""
     a, b = surf.seg_a, surf.seg_b
     axis = b - a
     ln = np.linalg.norm(axis, axis=1, keepdims=True)
@@ -100,9 +128,41 @@ def surface_agreement(
     c = a[:, None, :] + _SURF_T[None, :, None] * axis[:, None, :]  # (15, T, 3)
     p = c[:, :, None, :] + r[:, :, None, None] * dirs[:, None, :, :]  # (15, T, P, 3)
     nrm = np.broadcast_to(dirs[:, None, :, :], p.shape)
-    pc = p.reshape(-1, 3) @ rm.T + t
-    nc = nrm.reshape(-1, 3) @ rm.T
+    return p.reshape(-1, 3) @ rm.T + t, nrm.reshape(-1, 3) @ rm.T
+
+
+def hidden_points(surf: HandSurface, rm: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(``N_SURFACE_POINTS``,) bool: the capsule points facing away from the camera or
+    hidden by another part of the model (``self_occluded``)."""
+    pc, nc = surface_points(surf, rm, t)
     vis = (nc * pc).sum(1) < 0
+    if vis.any():
+        vis[vis] = ~self_occluded(pc[vis], surf, rm, t)
+    return ~vis
+
+
+def surface_agreement(
+    surf: HandSurface,
+    rm: np.ndarray,
+    t: np.ndarray,
+    depth: np.ndarray | None,
+    dt: np.ndarray,
+    intr: Intrinsics,
+    hidden: np.ndarray | None = None,
+) -> np.ndarray:
+    """Model -> data: each visible point of the capsules against the observed depth (mm),
+    ``SURFACE_CAP_MM`` where it lies over free space outside the silhouette, 0 where it is
+    hidden or has no reading: (``N_SURFACE_POINTS``,), 0 for the points facing away.
+
+    ``rm``, ``t``: the wrist rotation (3x3) and position (mm); ``depth`` (H, W) mm;
+    ``dt`` the distance (px) to the observed silhouette.  Without this term a model
+    part may float over free space or grow (calibration) at no cost.  ``hidden``
+    (``hidden_points``, e.g. at the start pose of a refinement): points that count 0
+    as well (self-occluded parts carry no depth evidence)."""
+    pc, nc = surface_points(surf, rm, t)
+    vis = (nc * pc).sum(1) < 0
+    if hidden is not None:
+        vis &= ~hidden
     out = np.zeros(len(pc))
     if depth is None or not vis.any():
         return out
@@ -144,6 +204,7 @@ def refine_angles(
     depth: np.ndarray | None = None,
     surface_weight: float = 0.5,
     prior_sigma: float | None = None,
+    self_occlusion: bool = False,
 ) -> np.ndarray:
     """The refined pose (27,).
 
@@ -155,6 +216,11 @@ def refine_angles(
     intr : the depth camera.
     names : joint angle names (``dbtools.handmodel.ANGLE_DOF``) that may move.
     bound : radians each named angle may move from its glove value (also kept in the joint limits).
+    prior_sigma : the glove's angle error (radians): the Gaussian prior of the named angles
+        around the reading (default ``bound / 2``).
+    self_occlusion : the surface term leaves out the capsule points hidden by another part
+        of the model at the start pose (``hidden_points``): no depth evidence there, so the
+        prior holds them.
     """
     unknown = [n for n in names if n not in DOF_INDEX or DOF_INDEX[n] < N_WRIST]
     if unknown:
@@ -177,6 +243,9 @@ def refine_angles(
     n_c = 1 if common_abd_deg > 0 else 0
     c_bound = np.deg2rad(common_abd_deg)
     abd_sign = model.abd_sign[1:]
+    hidden = None
+    if self_occlusion and depth is not None and surface_weight > 0:
+        hidden = hidden_points(HandSurface.from_angles(pose[N_WRIST:], model), r0.as_matrix(), t0)
 
     def unpack(x):
         p = pose.copy()
@@ -207,7 +276,9 @@ def refine_angles(
         sil_mm = silhouette_weight * out_px * bc[:, 2] / intr.fx
         terms = [data, sil_mm]
         if depth is not None and surface_weight > 0:
-            terms.append(surface_weight * surface_agreement(surf, rm, p[3:6], depth, dt, intr))
+            terms.append(
+                surface_weight * surface_agreement(surf, rm, p[3:6], depth, dt, intr, hidden)
+            )
         prior = (x[6 : 6 + len(idx)] - glove) / sig_prior
         if n_c:
             prior = np.concatenate([prior, x[-1:] / max(c_bound / 2, 1e-3)])
