@@ -24,10 +24,13 @@ bench: $(STAMP)
 	for b in bench/bench_*.py; do $(PY) $$b || exit 1; done
 
 # mutation testing of sync/, glove/protocol.py, dbtools/sampling.py, recognizers/sig/emd.py
-# ([tool.mutmut] in pyproject.toml; CPU heavy: niced, MUTANTS narrows it, e.g. "glove.protocol*")
+# ([tool.mutmut] in pyproject.toml, docs/mutation.md). CPU heavy: niced, two workers; numba
+# kernels run as Python (NUMBA_DISABLE_JIT=1) so that mutants of jitted code are exercised.
+# MUTANTS narrows the run to mutant-name globs, e.g. MUTANTS='glove.protocol* sync.refine*'
 mutation: $(STAMP)
-	nice -n 10 $(VENV)/bin/mutmut run --max-children 2 $(MUTANTS)
+	NUMBA_DISABLE_JIT=1 nice -n 10 $(VENV)/bin/mutmut run --max-children 2 $(MUTANTS)
 	$(VENV)/bin/mutmut results
+	$(PY) tests/_mutation_scores.py
 
 sysdeps:
 	@if ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then :; \
