@@ -39,8 +39,11 @@ def test_grid_sift_is_opencv_sift_on_the_same_keypoints(size):
         ref = _cv2_desc(img, ys, xs, size)
         mine = dense_sift(img, ys, xs, size)
         assert mine.shape == ref.shape == (len(ys), 128)
-        # same scale as OpenCV's (unit norm x 512 after the clip at 0.2 of the norm)
-        assert np.allclose(np.linalg.norm(mine, axis=1), 512, rtol=1e-3)
+        # same scale as OpenCV's (unit norm x 512 after the clip at 0.2 of the norm, integers)
+        assert np.allclose(np.linalg.norm(mine, axis=1), 512, rtol=1e-2)
+        assert np.array_equal(mine, np.rint(mine))
+        # and the same entries are 0 (what RootSIFT's square root would magnify)
+        assert np.mean((mine == 0) == (ref == 0)) > 0.97
         assert abs(float(mine.max()) - float(ref.max())) < 0.1 * float(ref.max())
         a = ref - ref.mean(1, keepdims=True)
         b = mine - mine.mean(1, keepdims=True)

@@ -7,10 +7,11 @@ color image), ``extractor`` (``HandExtractor``, ``HandMask``).
 """
 
 from dbtools.handseg.colormap import ColorCalibration, map_mask_to_color
-from dbtools.handseg.extractor import HandExtractor, HandMask, HandSegError
+from dbtools.handseg.extractor import DETECTORS, HandExtractor, HandMask, HandSegError
 from dbtools.handseg.median import median_filter, median_filter_even, median_filter_valid
 
 __all__ = [
+    "DETECTORS",
     "HandExtractor",
     "HandMask",
     "HandSegError",

@@ -18,15 +18,18 @@ weighted sum of the same orientation planes, and the weights separate in x and y
    that coordinate.  Both factors separate, so the whole grid is two matrix products
    per plane: ``A @ plane @ B.T`` with A (4 rows of kernels per grid row) and B
    (per grid column);
-5. SIFT's normalisation: unit L2, values clipped at 0.2, unit L2 again, times 512.
+5. SIFT's normalisation: unit L2, values clipped at 0.2, unit L2 again, times 512,
+   rounded to integers and saturated at 255 (OpenCV's ``saturate_cast<uchar>``; it
+   matters after RootSIFT's square root, which would magnify the sub-unit entries
+   that OpenCV stores as 0).
 
 Layout and conventions are OpenCV's (row bin, column bin, orientation; angle measured
 counter-clockwise with y up), so the descriptors agree with ``cv2.SIFT.compute`` on the
 same keypoints (upright, ``size`` px) to a correlation of ~0.999 and are nearest
-neighbours of their OpenCV counterparts (``tests/test_src_dsift.py``).  What differs:
-OpenCV rounds to integers and rotates the window by 1 degree for a keypoint without an
-angle (``angle = -1``), and it blurs an upsampled copy; none of it is part of the
-descriptor's design.
+neighbours of their OpenCV counterparts, with the same entries at 0
+(``tests/test_src_dsift.py``).  What differs: OpenCV rotates the window by 1 degree for
+a keypoint without an angle (``angle = -1``) and blurs an upsampled copy; neither is
+part of the descriptor's design.
 """
 
 from __future__ import annotations
@@ -117,4 +120,5 @@ def dense_sift(gray: np.ndarray, ys: np.ndarray, xs: np.ndarray, size: float = 1
     n = np.linalg.norm(D, axis=1, keepdims=True)
     D = np.minimum(D, MAG_CLIP * n)
     n = np.linalg.norm(D, axis=1, keepdims=True)
-    return (D * (INT_SCALE / np.maximum(n, 1e-7))).astype(np.float32)
+    D = np.rint(D * (INT_SCALE / np.maximum(n, 1e-7)))
+    return np.minimum(D, 255.0).astype(np.float32)

@@ -105,6 +105,10 @@ class FeatureExtractor:
     detect_candidates : chamfer minima kept before the eq.-2 ranking (whole frames).  In a
         cluttered room the best few chamfer matches are often background edges; keeping
         more lets eq. 2's depth term bring the hand in front forward.
+    detector : how a whole frame's hand is found without a track (``HandExtractor``):
+        ``"chamfer"`` (the paper's), ``"handloc"`` (palm centre of the nearest band's
+        geodesic localisation) or ``"handloc+chamfer"`` (handloc first, chamfer when
+        region growing from it fails).
     median : median window applied to crops before the nearest silhouette (the paper's
         4 x 4 preprocessing, over the valid readings: ``median_filter_valid``; 0 = none).
         Whole frames get ``median_filter`` inside ``HandExtractor``.
@@ -131,7 +135,13 @@ class FeatureExtractor:
         fps: float = 30.0,
         median: int = 4,
         detect_candidates: int = 40,
+        detector: str = "handloc+chamfer",
     ) -> None:
+        from dbtools.handseg import DETECTORS
+
+        if detector not in DETECTORS:
+            raise ValueError(f"detector must be one of {', '.join(DETECTORS)}, got {detector!r}")
+        self.detector = detector
         if segment not in ("auto", "nearest", "whole-frame"):
             raise ValueError(f"segment must be 'auto', 'nearest' or 'whole-frame', got {segment!r}")
         if median not in (0, 2, 4, 6):
@@ -162,6 +172,7 @@ class FeatureExtractor:
             "track_gap": self.track_gap,
             "median": self.median,
             "detect_candidates": self.detect_candidates,
+            "detector": self.detector,
             "tau_m": self.tau_m,
             "max_border": self.max_border,
             "min_keypoints": self.min_keypoints,
@@ -185,7 +196,10 @@ class FeatureExtractor:
             intrinsics = Intrinsics(w, h, intrinsics.fx, intrinsics.fy, (w - 1) / 2, (h - 1) / 2)
         if self._extractor is None or self._extractor.intrinsics != intrinsics:
             self._extractor = HandExtractor(
-                intrinsics, track=self.track, n_candidates=self.detect_candidates
+                intrinsics,
+                track=self.track,
+                n_candidates=self.detect_candidates,
+                detector=self.detector,
             )
             self._last_key = None
         ex = self._extractor

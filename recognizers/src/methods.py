@@ -86,6 +86,8 @@ class XuRecognizer(Recognizer):
     track, track_gap : Kalman tracking over consecutive frames of a sequence.
     median : median window of the depth preprocessing (0 = none).
     detect_candidates : chamfer candidates ranked by eq. 2 (whole frames).
+    detector : whole-frame detection without a track: "chamfer", "handloc" or
+        "handloc+chamfer" (``dbtools.handseg.HandExtractor``).
     lam : SRC lasso weight (eq. 9 in Lagrangian form, on unit-norm vectors).
     solver : SRC coder, "lars" (lasso homotopy, the l1 problem) or "omp" (greedy l0, contrast).
     max_nonzero : SRC coder stops after this many atoms (0 = m).
@@ -119,6 +121,7 @@ class XuRecognizer(Recognizer):
         track_gap: int = 1,
         median: int = 4,
         detect_candidates: int = 40,
+        detector: str = "handloc+chamfer",
         lam: float = 0.01,
         solver: str = "lars",
         max_nonzero: int = 0,
@@ -178,6 +181,7 @@ class XuRecognizer(Recognizer):
             track_gap=track_gap,
             median=median,
             detect_candidates=detect_candidates,
+            detector=detector,
             sift=SiftParams(
                 mode=sift_mode,
                 size=int(sift_size),
