@@ -681,3 +681,139 @@ def test_prompt_labels_and_params_with():
     q = params_with(None, None, base)
     assert q == base
     assert params_with(end_window_s=0.0).window_s == SyncParams().window_s
+
+
+# --- sync.png -----------------------------------------------------------------------------
+
+
+def _capture_figures(monkeypatch):
+    """The figures plot_sync saves (it closes them after saving)."""
+    import matplotlib.figure
+
+    seen = []
+    save = matplotlib.figure.Figure.savefig
+
+    def keep(fig, *a, **k):
+        seen.append(fig)
+        return save(fig, *a, **k)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", keep)
+    return seen
+
+
+def _png_size(path):
+    import struct
+
+    head = path.read_bytes()[:24]
+    return struct.unpack(">II", head[16:24])
+
+
+def test_plot_shows_both_alignments_and_the_residual(synced, tmp_path, monkeypatch):
+    cam, glove, _truth, r = synced
+    figs = _capture_figures(monkeypatch)
+    path = plot_sync(tmp_path / "sync.png", r, cam.t_ns, glove.t_ns)
+    assert path == tmp_path / "sync.png" and _png_size(path) == (1170, 774)  # 13 x 8.6 in at 90 dpi
+    (fig,) = figs
+    axes = fig.axes
+    assert len(axes) == 5  # before/after for each of the two gestures, then the residual
+    o = r.origin_ns
+    tc = (cam.t_ns - o) / 1e9
+    tg_raw = (glove.t_ns - o) / 1e9
+    tg_al = (r.clock.camera_time(glove.t_ns.astype(float)) - o) / 1e9
+    for j, key in enumerate(("start", "end")):
+        c, g = r.gestures[key]["camera"], r.gestures[key]["glove"]
+        lo, hi = (c.start - o) / 1e9 - 1.0, (c.end - o) / 1e9 + 1.0
+        for i, (tg, what) in enumerate(
+            (
+                (tg_raw, "before: glove stamps as recorded"),
+                (tg_al, "after: glove mapped to camera time"),
+            )
+        ):
+            ax = [a for a in axes[:4] if a.get_title().startswith(key)][i]
+            assert ax.get_title() == f"{key} gesture, {what}"
+            assert ax.get_xlim() == pytest.approx((lo, hi))
+            assert ax.get_xlabel() == "time from first frame (s)"
+            assert ax.get_ylabel() == "openness (0 fist, 1 open)"
+            lines = ax.get_lines()
+            sg = (tg >= lo) & (tg <= hi)
+            sc = (tc >= lo) & (tc <= hi)
+            assert np.allclose(lines[0].get_xdata(), tg[sg])
+            assert np.allclose(lines[0].get_ydata(), r.glove_open[sg])
+            assert np.allclose(lines[1].get_xdata(), tc[sc])
+            assert np.allclose(lines[1].get_ydata(), r.camera_open[sc], equal_nan=True)
+            # vertical lines: the camera's two edges, then the glove's (raw or mapped)
+            vx = [ln.get_xdata()[0] for ln in lines[2:]]
+            ge = np.array([g.t_rise, g.t_fall])
+            gx = (ge - o) / 1e9 if i == 0 else (r.clock.camera_time(ge) - o) / 1e9
+            assert vx == pytest.approx([(c.t_rise - o) / 1e9, (c.t_fall - o) / 1e9, *gx])
+            spans = [p for p in ax.patches]
+            assert len(spans) == 3
+            assert (ax.get_legend() is not None) == (i == 0 and j == 0)
+    leg = [t.get_text() for t in axes[0].get_legend().get_texts()]
+    assert leg == ["glove openness", "camera openness"]
+    res_ax = axes[4]
+    f = r.session_fit
+    assert res_ax.get_title() == (
+        f"residual over the session: {f.n_inliers} of {len(f.events)} transitions, "
+        f"event scatter {f.sigma_ns / 1e6:.2f} ms (squares: gesture edges)"
+    )
+    assert res_ax.get_xlabel() == "time from first frame (s)"
+    assert res_ax.get_ylabel() == "offset - fitted clock (ms)"
+    res = f.residuals_ns() / 1e6
+    inl = np.array([e.inlier for e in f.events])
+    lim = max(3.0, float(np.abs(res[inl]).max()) * 1.3)
+    assert res_ax.get_ylim() == pytest.approx((-lim, lim))
+    pts = res_ax.get_lines()[0]
+    te = (np.array([e.t_ns for e in f.events]) - o) / 1e9
+    assert np.allclose(pts.get_xdata(), te[inl]) and np.allclose(pts.get_ydata(), res[inl])
+    squares = [ln for ln in res_ax.get_lines() if ln.get_marker() == "s"]
+    assert len(squares) == len(r.edge_offsets_ns)
+    for ln, (_n, t_e, off) in zip(squares, r.edge_offsets_ns, strict=True):
+        assert ln.get_xdata()[0] == pytest.approx((t_e - o) / 1e9)
+        assert ln.get_ydata()[0] == pytest.approx((off - r.clock.offset_at(t_e)) / 1e6)
+    band = res_ax.collections[0].get_paths()[0].vertices
+    u = 2 * r.uncertainty_ns(cam.t_ns.astype(float)) / 1e6
+    assert band[:, 1].max() == pytest.approx(u.max()) and band[:, 1].min() == pytest.approx(
+        -u.max()
+    )
+    labels = [t.get_text() for t in res_ax.get_legend().get_texts()]
+    assert labels[:2] == ["+-2 sigma mapping", "transition (inlier)"]
+    conf = f"{r.confidence:.2f}"
+    assert fig._suptitle.get_text() == (
+        f"offset {r.clock.offset_ns / 1e6:.2f} ms, drift {r.clock.drift_ppm:.1f} ppm "
+        f"\n({r.drift_source}), confidence {conf}"
+    )
+
+
+def test_plot_marks_outliers_and_low_confidence(synced, tmp_path, monkeypatch):
+    cam, glove, _truth, r0 = synced
+    r = SyncResult(**{**r0.__dict__})
+    ev = [
+        TimingEvent(e.t_ns, e.offset_ns, e.r, e.change, e.level, e.inlier)
+        for e in r0.session_fit.events
+    ]
+    ev[1].offset_ns += 9e6
+    ev[1].inlier = False
+    r.session_fit = SessionFit(r0.clock, r0.mapping_cov, ev, r0.session_fit.sigma_ns)
+    r.confidence = None
+    figs = _capture_figures(monkeypatch)
+    plot_sync(tmp_path / "x.png", r, cam.t_ns, glove.t_ns)
+    ax = figs[0].axes[4]
+    crosses = [ln for ln in ax.get_lines() if ln.get_marker() == "x"]
+    assert len(crosses) == 1 and crosses[0].get_xdata()[0] == pytest.approx(
+        (ev[1].t_ns - r.origin_ns) / 1e9
+    )
+    assert "rejected outlier" in [t.get_text() for t in ax.get_legend().get_texts()]
+    assert figs[0]._suptitle.get_text().endswith("confidence n/a  LOW CONFIDENCE")
+    # no gesture, no refinement: one column, the first 12 s, a plain residual title
+    r.gestures, r.session_fit, r.edge_offsets_ns = {}, None, []
+    plot_sync(tmp_path / "y.png", r, cam.t_ns, glove.t_ns)
+    assert _png_size(tmp_path / "y.png") == (585, 774)
+    fig = figs[1]
+    assert len(fig.axes) == 3
+    top = [a for a in fig.axes if a.get_title().startswith("start gesture")]
+    assert top[0].get_xlim() == pytest.approx((0.0, 12.0), abs=0.05)
+    res_ax = [a for a in fig.axes if a.get_title().startswith("residual")][0]
+    assert res_ax.get_title() == (
+        "residual over the session: no whole-session refinement (squares: gesture edges)"
+    )
