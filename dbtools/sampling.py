@@ -280,8 +280,33 @@ def _block_lower_bounds(QT, lo, m, qrow, acc):
         acc[t] = 0
     for k in range(dim):
         qk = np.int32(qrow[k])
+        # a row view indexed from 0: with QT[k, lo + t] the index could be negative to the
+        # compiler, whose wrap-around check keeps the loop scalar (about 6x slower)
+        row = QT[k, lo : lo + m]
         for t in range(m):
-            acc[t] += abs(np.int32(QT[k, lo + t]) - qk)
+            acc[t] += abs(np.int32(row[t]) - qk)
+
+
+_MEMBER_GAP_MAX = 256  # rounds: the longest a block waits before retrying the member test
+_QLIM_NEVER = -1  # quantised sums are >= 0: a row with this limit is never measured
+_QLIM_ALWAYS = 2**31 - 1
+
+
+@nb.njit(cache=True, inline="always")
+def _quantised_limit(near, n_groups, sqrt_g, q_margin, q_scale):
+    """The int32 limit of a row's quantised sum below which the row must be measured exactly.
+
+    The float test of the quantised bound is (qsum / q_scale - q_margin) / sqrt(g) < near *
+    n_groups; this limit admits every integer qsum that passes it (relative and absolute slack
+    for the rounding of either side), so comparing integers measures a superset of those rows,
+    and the exact distance decides as before.
+    """
+    if near <= 0.0:  # members (-1) and duplicates (0) cannot come closer
+        return _QLIM_NEVER
+    t = (near * n_groups * sqrt_g + q_margin) * q_scale * (1.0 + 1e-9) + 2.0
+    if t >= _QLIM_ALWAYS:
+        return _QLIM_ALWAYS
+    return np.int32(t)
 
 
 def _fps_loop_py(X, XT, QT, q_scale, g, first, second, max_k, eps, block):
@@ -306,6 +331,9 @@ def _fps_loop_py(X, XT, QT, q_scale, g, first, second, max_k, eps, block):
     # member[i]: that member's position in ``order``
     nearest = np.full(n, np.inf)
     member = np.zeros(n, np.int32)
+    # qlimit[i]: nearest[i] as the int32 limit of its quantised sum (_quantised_limit)
+    qlimit = np.full(n, _QLIM_ALWAYS, np.int32)
+    sqrt_g = np.sqrt(g)
 
     # blocks of consecutive rows: centre (mean), radius, and the row of the block farthest
     # from Lambda (block_best_row / block_best_dist: nearest[] maximum, smallest index on ties)
@@ -315,6 +343,10 @@ def _fps_loop_py(X, XT, QT, q_scale, g, first, second, max_k, eps, block):
     block_best_dist = np.full(n_blocks, np.inf)
     block_best_row = np.empty(n_blocks, np.int64)
     use_member_test = np.ones(n_blocks, np.bool_)
+    # a block that dropped the member test tries it again after member_wait rounds; each retry
+    # that fails doubles the wait (member_gap, 16 .. _MEMBER_GAP_MAX), one that pays resets it
+    member_gap = np.full(n_blocks, 16, np.int32)
+    member_wait = np.zeros(n_blocks, np.int32)
     for b in nb.prange(n_blocks):
         lo = b * block
         hi = min(n, lo + block)
@@ -352,6 +384,9 @@ def _fps_loop_py(X, XT, QT, q_scale, g, first, second, max_k, eps, block):
         for d in range(dim):
             s_row[d] = XT[d, s]
             s_qrow[d] = QT[d, s]
+        nearest[s] = -1.0
+        qlimit[s] = _QLIM_NEVER
+        s_block = s // block
         for c in nb.prange(n_chunks):
             best_row = -1
             best_dist = -np.inf
@@ -366,7 +401,7 @@ def _fps_loop_py(X, XT, QT, q_scale, g, first, second, max_k, eps, block):
                 # triangle inequality: no row of block b comes closer to s than
                 # d(centre, s) - radius; if that exceeds every nearest[] of the block, skip it
                 lower = (_vec_dist(s_row, centre, b, g) - radius[b]) * (1.0 - 1e-12) - 1e-12
-                if lower > block_best_dist[b]:
+                if lower > block_best_dist[b] and b != s_block:
                     if block_best_dist[b] > best_dist:
                         best_dist = block_best_dist[b]
                         best_row = block_best_row[b]
@@ -376,38 +411,54 @@ def _fps_loop_py(X, XT, QT, q_scale, g, first, second, max_k, eps, block):
                 # rows that may come closer: not members, and not ruled out by
                 # d(i, s) >= d(member_i, s) - d(i, member_i) >= nearest[i] (i.e. when
                 # d(member_i, s) >= 2 nearest[i]); the test is dropped for blocks where it
-                # rarely helps and re-tried every 16 rounds
-                member_test = k > 0 and (use_member_test[b] or (k + b) % 16 == 0)
+                # rarely helps and re-tried after 16 rounds, then twice as long after each
+                # retry that does not pay (uniform data: it never does)
+                if use_member_test[b]:
+                    member_test = k > 0
+                else:
+                    member_wait[b] -= 1
+                    member_test = member_wait[b] <= 0
                 row_best = -1
                 row_best_dist = -np.inf
                 if not member_test:
-                    # every row: quantised lower bounds in one vectorised pass, exact
-                    # distances only where the bound does not rule the row out; the block's
-                    # farthest row is found in the same loop
+                    # every row: quantised lower bounds in one vectorised pass and an integer
+                    # comparison with each row's limit (vectorised too); exact distances only
+                    # for the rows the bound does not rule out.  If no row changes, the block's
+                    # farthest row stays (the joining sample's block always changes)
                     _block_lower_bounds(QT, lo, m, s_qrow, qsum)
+                    n_open = 0
+                    block_limit = qlimit[lo : lo + m]
                     for t in range(m):
-                        i = lo + t
-                        if i == s:
-                            nearest[i] = -1.0
-                            continue
-                        near = nearest[i]
-                        if near > 0.0:  # members (-1) and duplicates (0) cannot come closer
-                            limit = near * n_groups
-                            if (qsum[t] * inv_q_scale - q_margin) * inv_sqrt_g < limit:
-                                n_measured += 1
-                                total = _dist_below(X, i, s, g, limit)
-                                if total < limit:
-                                    near = total / n_groups
-                                    nearest[i] = near
-                                    member[i] = k
-                        if near > row_best_dist:
-                            row_best_dist = near
-                            row_best = i
-                    block_best_dist[b] = row_best_dist
-                    block_best_row[b] = row_best
-                    if row_best_dist > best_dist:
-                        best_dist = row_best_dist
-                        best_row = row_best
+                        n_open += qsum[t] < block_limit[t]
+                    changed = b == s_block
+                    if n_open > 0:
+                        for t in range(m):
+                            i = lo + t
+                            if qsum[t] >= qlimit[i]:
+                                continue
+                            limit = nearest[i] * n_groups
+                            if (qsum[t] * inv_q_scale - q_margin) * inv_sqrt_g >= limit:
+                                continue  # the float test of the same bound
+                            n_measured += 1
+                            total = _dist_below(X, i, s, g, limit)
+                            if total < limit:
+                                near = total / n_groups
+                                nearest[i] = near
+                                member[i] = k
+                                qlimit[i] = _quantised_limit(
+                                    near, n_groups, sqrt_g, q_margin, q_scale
+                                )
+                                changed = True
+                    if changed:
+                        for t in range(m):
+                            if nearest[lo + t] > row_best_dist:
+                                row_best_dist = nearest[lo + t]
+                                row_best = lo + t
+                        block_best_dist[b] = row_best_dist
+                        block_best_row[b] = row_best
+                    if block_best_dist[b] > best_dist:
+                        best_dist = block_best_dist[b]
+                        best_row = block_best_row[b]
                     continue
                 n_todo = 0
                 n_memo_misses = 0
@@ -433,6 +484,12 @@ def _fps_loop_py(X, XT, QT, q_scale, g, first, second, max_k, eps, block):
                     n_todo += 1
                 # rough cost in vectorised row distances: a scalar distance counts 3
                 cost = 3 * n_memo_misses + (m if 4 * n_todo >= m else 2 * n_todo)
+                if cost < m:
+                    member_gap[b] = 16
+                elif not use_member_test[b]:  # a retry that did not pay
+                    member_gap[b] = min(2 * member_gap[b], _MEMBER_GAP_MAX)
+                if cost >= m:
+                    member_wait[b] = member_gap[b]
                 use_member_test[b] = cost < m
                 if 4 * n_todo >= m:
                     # many rows: quantised lower bounds for the whole block in one vectorised
@@ -448,6 +505,9 @@ def _fps_loop_py(X, XT, QT, q_scale, g, first, second, max_k, eps, block):
                         if total < limit:
                             nearest[i] = total / n_groups
                             member[i] = k
+                            qlimit[i] = _quantised_limit(
+                                nearest[i], n_groups, sqrt_g, q_margin, q_scale
+                            )
                 else:
                     # few rows: exact distances row by row, abandoned half-way when too large
                     n_measured += n_todo
@@ -458,6 +518,9 @@ def _fps_loop_py(X, XT, QT, q_scale, g, first, second, max_k, eps, block):
                         if total < limit:
                             nearest[i] = total / n_groups
                             member[i] = k
+                            qlimit[i] = _quantised_limit(
+                                nearest[i], n_groups, sqrt_g, q_margin, q_scale
+                            )
                 for t in range(m):
                     if nearest[lo + t] > row_best_dist:
                         row_best_dist = nearest[lo + t]
