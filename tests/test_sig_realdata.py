@@ -44,3 +44,25 @@ def test_deterministic_and_wrist_at_the_cut(asl):
         # crops: the forearm leaves through the lower part of the image; the wrist points down
         ang = a.wrist_phi * 2 * np.pi - np.pi
         assert np.sin(ang) > 0.3
+
+
+def test_ntu_v_sign_fingers_get_like_masses_by_area(shared_data):
+    """NTU G3 (index and middle finger up, whole 640x480 Kinect frames): the two fingers are alike,
+    so their masses should be; the paper's rectangle gives the finger beside a flat stretch of
+    palm outline the mass of the whole stretch, the area weight does not."""
+    from dbtools.importers.ntu import KINECT_V1_NOMINAL
+    from recognizers.sig.signature import SigParams, W
+
+    ntu = shared_subdir(shared_data, "ntu-hand-digits")
+    ratios = {"paper": [], "area": []}
+    for k in range(1, 6):
+        for f in sorted((ntu / "Depth" / f"P{k}" / "G3").glob("*.png"))[::2]:
+            d = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+            for rule in ratios:
+                sig = extract_signature(d, SigParams(weight=rule), KINECT_V1_NOMINAL.fx).signature
+                fingers = np.sort(sig[sig[:, PERS] > 0.8][:, W])
+                if len(fingers) >= 2:
+                    ratios[rule].append(fingers[-1] / fingers[-2])
+    assert len(ratios["area"]) >= 20 and len(ratios["paper"]) >= 20
+    assert np.median(ratios["area"]) < 1.4
+    assert np.median(ratios["area"]) < np.median(ratios["paper"]) - 0.15
