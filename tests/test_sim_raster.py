@@ -126,7 +126,7 @@ def test_culling_is_not_a_no_op():
 @pytest.mark.parametrize("which", sorted(HANDS))
 def test_renderer_raster_matches_raycast_frames(which):
     """Whole frames (noise off): part labels agree except next to a label change, depth (mm)
-    within rounding, shading within a few levels (faceted normals differ on shared edges)."""
+    within rounding, shading the same but for rounding and pixels on facet edges."""
     hand = HANDS[which]
     a = SimRenderer(INTR, seed=1, noise=None, hand=hand, caster="raster")
     b = SimRenderer(INTR, seed=1, noise=None, hand=hand, caster="raycast")
@@ -142,8 +142,10 @@ def test_renderer_raster_matches_raycast_frames(which):
         assert np.abs(fa.depth.astype(int) - fb.depth)[hit].max() <= 1
         assert np.abs(fa.depth.astype(int) - fb.depth)[fb.parts == 0].max() == 0
         inner = hit & ~_boundary(fb.parts)
-        dc = np.abs(fa.color.astype(int) - fb.color)[inner]
-        assert dc.max() <= 8 and dc.mean() < 0.05
+        dc = np.abs(fa.color.astype(int) - fb.color).max(-1)[inner]
+        # float32 against float64 shading rounds apart by a level at most; more only where
+        # a pixel centre on an edge between two facets was given the other facet
+        assert (dc > 0).mean() < 1e-3 and (dc > 1).mean() < 2e-4
         np.testing.assert_array_equal(fa.color[fb.parts == 0], fb.color[fb.parts == 0])
     assert n_hand > 20_000 and n_diff <= 1e-3 * n_hand
 
