@@ -2,10 +2,11 @@
 
 NTU has depth for every frame but colour (of P1 only) is not registered to it, so
 the Xu method that applies is ``src-fourier`` (SRC on the contour Fourier
-descriptor) with the paper's whole pipeline on the 640 x 480 frames (chamfer
-detection, region growing, wrist cut); ``src-fourier:segment=nearest`` (the
-nearest silhouette, no detection) is run next to it to show what the detection
-stage costs.  The database is imported into a temporary folder with
+descriptor) with the whole pipeline on the 640 x 480 frames (detection, region
+growing, wrist cut; the default detector is ``dbtools.handloc``'s palm centre with
+the paper's chamfer matching behind it).  Run next to it:
+``src-fourier:detector=chamfer`` (the paper's detector alone) and
+``src-fourier:segment=nearest`` (the nearest silhouette, no detection).  The database is imported into a temporary folder with
 ``dbtools.importers.ntu`` unless ``--db`` names one (``handdb import ntu``).
 
     .venv/bin/python bench/bench_src_ntu.py [--quick] [--db DB] [--methods SPEC,...]
@@ -32,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench._common import matmul_reference_ms, write_result  # noqa: E402
 
-METHODS = ("src-fourier", "src-fourier:segment=nearest")
+METHODS = ("src-fourier", "src-fourier:detector=chamfer", "src-fourier:segment=nearest")
 
 
 def main(argv=None) -> int:

@@ -258,3 +258,31 @@ def test_whole_frame_pipeline_detects_once_then_tracks_a_sequence():
     for i in range(3):
         nofx.raw_sample(_Seq(frame(4 * i), "s1", i, intr))
     assert nofx.counts["whole frame: detected"] == 3
+
+
+def test_compiled_lasso_path_is_scikit_learns():
+    import warnings
+
+    from sklearn.linear_model import lars_path_gram
+
+    from recognizers.src.lasso import lasso_path_end
+
+    rng = np.random.default_rng(11)
+    for trial in range(30):
+        m, n = 60, int(rng.integers(20, 250))
+        H = rng.normal(size=(m, n))
+        if trial % 2:  # near-duplicate atoms: the path drops coefficients
+            k = n // 2
+            H[:, k : 2 * k] = H[:, :k] + 0.05 * rng.normal(size=(m, k))
+        H /= np.linalg.norm(H, axis=0)
+        h = H[:, :5] @ rng.random(5) + 0.05 * rng.normal(size=m)
+        h /= np.linalg.norm(h)
+        lam, max_iter = [(0.001, 60), (0.01, 60), (0.05, 60), (0.01, 8)][trial % 4]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ref = lars_path_gram(
+                H.T @ h, H.T @ H, n_samples=m, alpha_min=lam / m, method="lasso", max_iter=max_iter
+            )[2][:, -1]
+        mine = lasso_path_end(H.T @ h, H.T @ H, m, lam / m, max_iter)
+        assert np.abs(mine - ref).max() < 1e-9, trial
+        assert np.count_nonzero(mine) <= max_iter

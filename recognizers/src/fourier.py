@@ -33,12 +33,21 @@ __all__ = [
 
 
 def largest_contour(mask: np.ndarray) -> np.ndarray:
-    """(N, 2) float64 (x, y) points of the longest outer contour of a 0/1 mask."""
-    m = (np.asarray(mask) > 0).astype(np.uint8)
-    cnts, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    """(N, 2) float64 (x, y) points of the longest outer contour of a 0/1 mask.
+
+    Only the mask's bounding box (one pixel of margin) is traced: a hand in a whole frame
+    covers a few percent of it."""
+    m = np.asarray(mask)
+    m = m if m.dtype == np.uint8 else (m > 0).astype(np.uint8)
+    bx, by, bw, bh = cv2.boundingRect(m)
+    if bw == 0 or bh == 0:
+        raise ValueError("empty mask: no contour")
+    x0, y0 = max(bx - 1, 0), max(by - 1, 0)
+    box = np.ascontiguousarray(m[y0 : by + bh + 1, x0 : bx + bw + 1])
+    cnts, _ = cv2.findContours(box, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not cnts:
         raise ValueError("empty mask: no contour")
-    return max(cnts, key=len).reshape(-1, 2).astype(np.float64)
+    return max(cnts, key=len).reshape(-1, 2).astype(np.float64) + (x0, y0)
 
 
 def resample_contour(points: np.ndarray, n_samples: int) -> np.ndarray:

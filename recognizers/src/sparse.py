@@ -3,7 +3,8 @@
 Eq. (9), ``min ||t||_1  s.t.  ||H t - h||_2 <= eps``, is solved in its
 Lagrangian (basis-pursuit denoising / lasso) form,
 ``min_t 1/2 ||h - H t||^2 + lam ||t||_1``, by the homotopy / LARS-lasso path
-of scikit-learn (BSD licence) on the precomputed Gram matrix ``H^T H``, which
+on the precomputed Gram matrix ``H^T H`` (``recognizers.src.lasso``: scikit-learn's
+``lars_path_gram`` path, compiled), which
 is what the SRC literature recommends (Wright et al.'s "stable" version; see
 docs/recognizers.md).  Each ``lam`` corresponds to
 one ``eps`` of eq. (9).  The path also stops after ``max_nonzero`` atoms.
@@ -17,7 +18,9 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
-from sklearn.linear_model import lars_path_gram, orthogonal_mp_gram
+from sklearn.linear_model import orthogonal_mp_gram
+
+from recognizers.src.lasso import lasso_path_end
 
 __all__ = ["SparseCoder", "class_residuals"]
 
@@ -67,17 +70,7 @@ class SparseCoder:
                     ),
                     dtype=np.float64,
                 ).ravel()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            _, _, coefs = lars_path_gram(
-                Xy,
-                self.gram,
-                n_samples=self.m,
-                alpha_min=self.lam / self.m,
-                method="lasso",
-                max_iter=self.max_nonzero,
-            )
-        return coefs[:, -1]
+        return lasso_path_end(Xy, self.gram, self.m, self.lam / self.m, self.max_nonzero)
 
 
 def class_residuals(
