@@ -16,8 +16,11 @@ tight crop instead) and the wrist is the middle of the cut; otherwise the
 paper's rule (largest w) applies.
 
 A signature is a float64 array (k, 7) with the columns ``SIG_COLUMNS``; φ are
-fractions of a turn measured from the wrist, ρm and π in radii, w in turn·radii,
-z (depth-aware variant only) in mm relative to the palm (negative = nearer).
+fractions of a turn measured from the wrist, ρm and π in radii, w in turn·radii
+(by default the measured area between the segment and the palm circle, ``SigParams.weight``),
+z (depth-aware variant only) relative to the palm, negative = nearer, in palm radii or mm
+(``SigParams.z_units``, ``z_ref``). ``docs/sig-ntu.md`` gives the evidence for each departure
+from the paper and its measured effect.
 """
 
 from __future__ import annotations
