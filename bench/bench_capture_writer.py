@@ -10,8 +10,11 @@ ground truth, MCAP chunking, ZSTD/LZ4 compression, flushes), not the renderer.
 The reference, measured in the same run on the same frames: the *encode floor*, i.e. only the
 two encoders a recording cannot avoid (OpenCV JPEG q90 of the colour and ZSTD level 1 of the
 raw depth), one after the other on one core.  The writer is measured pinned to one core and
-on two cores (its background thread compresses chunks while the caller encodes JPEG), and
-printed as writer / floor.  Writes JSON to bench/results/capture_writer.json.
+on two cores (the caller encodes JPEG while two threads compress successive chunks), and
+printed as writer / floor.  On two cores the floor is also measured with its two encoders in
+two threads (frame k's JPEG beside frame k's ZSTD): the most two threads can give with this
+split of the work.  Each figure carries the 1-minute load average it ran under.  Writes JSON
+to bench/results/capture_writer.json.
 """
 
 from __future__ import annotations
@@ -136,6 +139,41 @@ def encode_floor(frames, n_frames: int, zstd_level: int = 1) -> dict:
     }
 
 
+def encode_floor_2threads(frames, n_frames: int, zstd_level: int = 1) -> dict:
+    """The floor's two encoders in two threads: JPEG of frame k beside ZSTD of its depth."""
+    import threading
+
+    import cv2
+    import zstandard
+
+    z = zstandard.ZstdCompressor(level=zstd_level)
+    sizes = [0, 0]
+
+    def depth_part() -> None:
+        for k in range(n_frames):
+            sizes[1] += len(z.compress(frames[k % len(frames)].depth.tobytes()))
+
+    c0, w0 = time.process_time(), time.perf_counter()
+    th = threading.Thread(target=depth_part)
+    th.start()
+    for k in range(n_frames):
+        ok, jpg = cv2.imencode(
+            ".jpg", frames[k % len(frames)].color, [cv2.IMWRITE_JPEG_QUALITY, 90]
+        )
+        sizes[0] += len(jpg)
+    th.join()
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    rec_s = n_frames / 30.0
+    return {
+        "frames": n_frames,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "x_realtime": rec_s / wall,
+        "cpu_s_per_recorded_s": cpu / rec_s,
+        "mb_per_recorded_s": sum(sizes) / 1e6 / rec_s,
+    }
+
+
 def _pin(cores: int) -> set[int]:
     allowed = sorted(os.sched_getaffinity(0))
     use = set(allowed[:cores])
@@ -158,7 +196,15 @@ def main() -> int:
             _pin(cores)
             for rep in range(2):
                 fl = encode_floor(frames, n_tp)
+                fl["load_1min"] = os.getloadavg()[0]
+                if cores > 1:
+                    fl2 = encode_floor_2threads(frames, n_tp)
+                    fl2["load_1min"] = os.getloadavg()[0]
+                    best2 = res.get("floor_2threads")
+                    if best2 is None or fl2["x_realtime"] > best2["x_realtime"]:
+                        res["floor_2threads"] = fl2
                 r = run_writer(frames, n_tp, Path(td) / f"tp{cores}_{rep}.mcap", "zstd", "jpeg")
+                r["load_1min"] = os.getloadavg()[0]
                 key = f"zstd+jpeg {cores} core{'s' if cores > 1 else ''}"
                 best = res["throughput"].get(key)
                 if best is None or r["x_realtime"] > best["x_realtime"]:
@@ -172,8 +218,18 @@ def main() -> int:
                 f"floor (JPEG + zstd-1, one thread) {fl['x_realtime']:5.1f}x -> writer/floor "
                 f"{r['ratio_to_floor']:.2f}; {r['cpu_s_per_recorded_s']:.3f} CPU s per recorded s "
                 f"(floor {fl['cpu_s_per_recorded_s']:.3f}), {r['mb_per_recorded_s']:.1f} MB/s on "
-                f"disk, max data at risk {r['max_at_risk_s'] * 1e3:.0f} ms"
+                f"disk, max data at risk {r['max_at_risk_s'] * 1e3:.0f} ms; load {r['load_1min']:.1f}"
             )
+            if cores > 1:
+                fl2 = res["floor_2threads"]
+                r["ratio_to_floor_2threads"] = r["x_realtime"] / fl2["x_realtime"]
+                print(
+                    f"  2-thread floor (JPEG beside zstd-1) {fl2['x_realtime']:5.1f}x real time -> "
+                    f"writer/2-thread floor {r['ratio_to_floor_2threads']:.2f}; 1-core floor / "
+                    f"2-thread floor {fl['x_realtime'] / fl2['x_realtime']:.2f}; writer on 2 cores "
+                    f"{'meets' if r['x_realtime'] >= 10 else 'misses'} 10x real time "
+                    f"(load {fl2['load_1min']:.1f})"
+                )
         _pin(1)
         for comp, fmt in (("lz4", "jpeg"), ("zstd", "png")):
             n = n_tp if fmt == "jpeg" else n_tp // 3

@@ -6,12 +6,14 @@ data end, summary with schemas, channels, statistics, chunk/attachment/metadata 
 summary offsets, footer), using the ``mcap`` package's own record classes.  Two things
 differ, and they are why this module exists:
 
-- building and writing are separate steps.  ``add_message`` only gathers the message into
-  the open chunk (a list of byte strings, no copy into a buffer); ``take_chunk`` hands the
-  finished chunk over and ``write_item`` compresses and writes it.  The caller may run
-  ``write_item`` in another thread (ZSTD, LZ4 and CRC-32 release the GIL), so colour encoding
-  and chunk compression of a camera stream overlap on two cores.  Items must be written in
-  the order they were taken, by one thread at a time.
+- building, compressing and writing are separate steps.  ``add_message`` only gathers the
+  message into the open chunk (a list of byte strings, no copy into a buffer);
+  ``take_chunk`` hands the finished chunk over, ``prepare`` compresses it (and takes its
+  CRC) and ``write_item`` writes it.  ``prepare`` may run in several threads at once, on
+  different chunks (ZSTD, LZ4 and CRC-32 release the GIL; each thread has its own
+  compressor), so colour encoding and the compression of successive chunks of a camera
+  stream run on all cores.  Items must be written in the order they were taken, by one
+  thread at a time.
 - the ZSTD level is a parameter of the file (``mcap.writer.Writer`` always compresses at
   ZSTD's default level 3 through the module-level ``zstandard.compress``).
 
@@ -23,6 +25,7 @@ finds each channel before its messages.
 from __future__ import annotations
 
 import struct
+import threading
 import zlib
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -47,7 +50,7 @@ from mcap.records import (
 )
 from mcap.writer import MCAP0_MAGIC
 
-__all__ = ["COMPRESSIONS", "ChunkedMcapFile", "OpenChunk", "RawRecords"]
+__all__ = ["COMPRESSIONS", "ChunkedMcapFile", "OpenChunk", "PreparedChunk", "RawRecords"]
 
 #: Chunk compressions this writer supports (MCAP's names; "none" is stored as "").
 COMPRESSIONS = ("zstd", "lz4", "none")
@@ -74,6 +77,16 @@ class OpenChunk:
     index: dict = field(default_factory=dict)
     #: monotonic time (s) of the first message (the owner's at-risk bookkeeping)
     since: float | None = None
+
+
+@dataclass
+class PreparedChunk:
+    """A taken chunk compressed by :meth:`ChunkedMcapFile.prepare`, ready to write."""
+
+    chunk: OpenChunk
+    uncompressed_size: int
+    crc: int
+    data: bytes
 
 
 @dataclass
@@ -115,16 +128,11 @@ class ChunkedMcapFile:
         self.compression = compression
         self.zstd_level = int(zstd_level)
         self.chunk_size = int(chunk_size)
-        if compression == "zstd":
-            import zstandard
-
-            self._compress = zstandard.ZstdCompressor(level=self.zstd_level).compress
-        elif compression == "lz4":
+        self._local = threading.local()  # one ZSTD compressor per thread (they are not shared)
+        if compression == "lz4":
             import lz4.frame
 
-            self._compress = lz4.frame.compress
-        else:
-            self._compress = None
+            self._lz4 = lz4.frame.compress
         self.offset = 0  # bytes handed to ``out``
         self._chunk = OpenChunk()
         self._schemas: dict[int, Schema] = {}
@@ -265,8 +273,25 @@ class ChunkedMcapFile:
         self._write(MCAP0_MAGIC)
         self._write(_record_bytes(Header(profile=profile, library=library)))
 
-    def write_item(self, item: OpenChunk | RawRecords) -> None:
-        """Compress (chunks) and write one item taken from this file, in order."""
+    def _compress(self, raw: bytes) -> bytes:
+        if self.compression == "zstd":
+            z = getattr(self._local, "zstd", None)
+            if z is None:
+                import zstandard
+
+                z = self._local.zstd = zstandard.ZstdCompressor(level=self.zstd_level)
+            return z.compress(raw)
+        if self.compression == "lz4":
+            return self._lz4(raw)
+        return raw
+
+    def prepare(self, chunk: OpenChunk) -> PreparedChunk:
+        """Compress a taken chunk (any thread; chunks may be prepared in parallel)."""
+        raw = b"".join(chunk.parts)
+        return PreparedChunk(chunk, len(raw), zlib.crc32(raw), self._compress(raw))
+
+    def write_item(self, item: OpenChunk | PreparedChunk | RawRecords) -> None:
+        """Write one item taken from this file (compressing a chunk not yet prepared), in order."""
         if isinstance(item, RawRecords):
             item.index.offset = self.offset
             (
@@ -274,9 +299,13 @@ class ChunkedMcapFile:
             ).append(item.index)
             self._write(item.data)
             return
-        raw = b"".join(item.parts)
-        crc = zlib.crc32(raw)
-        data = self._compress(raw) if self._compress is not None else raw
+        prepared = item if isinstance(item, PreparedChunk) else self.prepare(item)
+        item, raw_size, crc, data = (
+            prepared.chunk,
+            prepared.uncompressed_size,
+            prepared.crc,
+            prepared.data,
+        )
         name = "" if self.compression == "none" else self.compression
         name_b = name.encode()
         start = self.offset
@@ -285,7 +314,7 @@ class ChunkedMcapFile:
             8 + 8 + 8 + 4 + 4 + len(name_b) + 8 + len(data),
             item.start_ns,
             item.end_ns,
-            len(raw),
+            raw_size,
             crc,
         )
         self._write(head + struct.pack("<I", len(name_b)) + name_b + struct.pack("<Q", len(data)))
@@ -310,7 +339,7 @@ class ChunkedMcapFile:
                 message_index_length=len(index_bytes),
                 compression=name,
                 compressed_size=len(data),
-                uncompressed_size=len(raw),
+                uncompressed_size=raw_size,
             )
         )
 

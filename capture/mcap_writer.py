@@ -5,10 +5,12 @@ Flush policy
 Messages go into an MCAP chunk (ZSTD level 1 by default).  A chunk is finished when it
 exceeds ``chunk_size`` bytes or when its oldest message has waited ``flush_interval_s``
 (checked at every write and by the background thread while the device is idle).  A finished
-chunk is compressed and written to the OS by the background thread, so colour encoding in
-the caller's thread and chunk compression overlap on two cores (OpenCV's JPEG encoder, ZSTD
-and CRC-32 release the GIL).  At most ``max_pending_chunks`` finished chunks wait for it; a
-faster producer blocks, so memory stays flat.
+chunk is compressed by one of ``compress_threads`` threads (successive chunks in parallel)
+and written to the OS, in order, by the background thread; so the colour encoding in the
+caller's thread and the compression of the depth-heavy chunks run on all cores (OpenCV's
+JPEG encoder, ZSTD and CRC-32 release the GIL).  At most ``max_pending_chunks`` finished
+chunks wait for the background thread; a faster producer blocks, so memory stays flat (at
+most ``max_pending_chunks + 2`` chunks in flight).
 
 Data that has reached the OS survives a ``kill -9`` of the process, so the data at risk at
 any moment is bounded by ``flush_interval_s`` plus one background period
@@ -38,7 +40,13 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from capture.diskio import GuardedFile
-from capture.mcap_chunks import COMPRESSIONS, ChunkedMcapFile, OpenChunk, RawRecords
+from capture.mcap_chunks import (
+    COMPRESSIONS,
+    ChunkedMcapFile,
+    OpenChunk,
+    PreparedChunk,
+    RawRecords,
+)
 from dbtools.errors import UserError
 from dbtools.provenance import versions
 
@@ -78,6 +86,9 @@ class McapDeviceWriter:
         ZSTD level of the chunks of this file.
     max_pending_chunks
         Finished chunks that may wait for the background thread before a write blocks.
+    compress_threads
+        Threads that compress finished chunks in parallel (0: the background thread
+        compresses each chunk itself).  Default: 2, or 1 on a one-core machine.
     """
 
     def __init__(
@@ -93,6 +104,7 @@ class McapDeviceWriter:
         background_flush: bool = True,
         zstd_level: int = DEFAULT_ZSTD_LEVEL,
         max_pending_chunks: int = 2,
+        compress_threads: int | None = None,
     ) -> None:
         if compression not in COMPRESSIONS:
             raise UserError(f"unknown MCAP compression {compression!r} (use zstd, lz4 or none)")
@@ -139,7 +151,16 @@ class McapDeviceWriter:
         self._mcap.write_item(self._mcap.metadata("device", base))
         self._queue: queue.Queue | None = None
         self._thread: threading.Thread | None = None
+        self._pool = None
         self._stop = threading.Event()
+        if compress_threads is None:
+            compress_threads = min(2, len(os.sched_getaffinity(0)))
+        if background_flush and compress_threads > 0:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(
+                int(compress_threads), thread_name_prefix=f"mcap-compress-{device_name}"
+            )
         if background_flush:
             self._queue = queue.Queue(maxsize=max(1, int(max_pending_chunks)))
             self._thread = threading.Thread(
@@ -263,6 +284,8 @@ class McapDeviceWriter:
             self._queue.join()
             self._stop.set()
             self._thread.join(timeout=5.0)
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
         with self._lock:
             if self._closed:
                 return
@@ -323,18 +346,26 @@ class McapDeviceWriter:
             self._write(item)
             return
         # the lock is held (the order of items is the file's order); a full queue blocks the
-        # producer until the background thread has written one item
-        self._queue.put(item)
+        # producer until the background thread has written one item.  A chunk starts
+        # compressing now, beside the chunks ahead of it; the background thread writes it
+        # when its turn comes.
+        job = None
+        if self._pool is not None and isinstance(item, OpenChunk):
+            job = self._pool.submit(self._mcap.prepare, item)
+        self._queue.put((item, job))
 
-    def _write(self, item: OpenChunk | RawRecords) -> None:
+    def _write(self, item: OpenChunk | PreparedChunk | RawRecords) -> None:
         """Write one item to the OS (the background thread, or the caller's without one)."""
         try:
             self._mcap.write_item(item)
             now = time.monotonic()
-            if isinstance(item, OpenChunk):
+            chunk = item.chunk if isinstance(item, PreparedChunk) else item
+            if isinstance(chunk, OpenChunk):
                 self.stats["flushes"] += 1
-                if item.since is not None:
-                    self.stats["max_at_risk_s"] = max(self.stats["max_at_risk_s"], now - item.since)
+                if chunk.since is not None:
+                    self.stats["max_at_risk_s"] = max(
+                        self.stats["max_at_risk_s"], now - chunk.since
+                    )
             if (
                 self.fsync_interval_s is not None
                 and now - self._last_fsync >= self.fsync_interval_s
@@ -352,7 +383,7 @@ class McapDeviceWriter:
         period = self.flush_interval_s / 4
         while True:
             try:
-                item = q.get(timeout=period)
+                item, job = q.get(timeout=period)
             except queue.Empty:
                 if self._stop.is_set():
                     return
@@ -373,7 +404,7 @@ class McapDeviceWriter:
                 continue
             try:
                 if self._error is None:  # after a failed write, later items are dropped
-                    self._write(item)
+                    self._write(job.result() if job is not None else item)
             except Exception as e:  # noqa: BLE001 - kept, and raised to the owner at its next call
                 self._error = OSError(errno.EIO, f"{type(e).__name__}: {e}")
             finally:
