@@ -74,7 +74,7 @@ def test_depth_term_relative_to_palm():
     z = res.signature[res.signature[:, PERS] > 0.5][:, 6]
     assert z.min() == pytest.approx(-40, abs=3) and abs(z.max()) < 3
     # in palm radii: 40 mm over the circle's metric radius r * Z / f at the palm's 0.8 m
-    rad = extract_signature(d, SigParams(depth_features=True), focal_px=500.0)
+    rad = extract_signature(d, SigParams(depth_features=True, z_ref="median"), focal_px=500.0)
     zr = rad.signature[rad.signature[:, PERS] > 0.5][:, 6]
     r_mm = rad.circle[2] * 800.0 / 500.0
     assert zr.min() == pytest.approx(-40.0 / r_mm, abs=3.0 / r_mm) and abs(zr.max()) < 3 / r_mm
@@ -88,7 +88,7 @@ def test_depth_term_relative_to_palm():
             size=(480, 640),
             centre=(320, 260),
         ),
-        SigParams(depth_features=True),
+        SigParams(depth_features=True, z_ref="median"),
         focal_px=1000.0,
     )
     zb = big.signature[big.signature[:, PERS] > 0.5][:, 6]
@@ -106,6 +106,29 @@ def test_depth_term_against_the_palm_plane():
     zp = pla.signature[pla.signature[:, PERS] > 0.5][:, 6]
     assert zm.max() < -25  # fingers up the image are nearer than the palm's median
     assert np.abs(zp).max() < 4  # ... but lie in its plane
+
+
+def test_depth_term_against_the_finger_base():
+    # finger at -60 deg leans towards the camera: 20 mm nearer per radius beyond the circle;
+    # the finger at -120 deg lies 40 mm nearer as a whole (like fingers folded in front of a palm)
+    r, c = 22.0, np.array([160.0, 130.0])
+    d = synth_hand((-60, -120), finger_depths=(0.0, 0.04), radius=r)
+    yy, xx = np.mgrid[: d.shape[0], : d.shape[1]]
+    rho = np.hypot(xx - c[0], yy - c[1]) / r
+    ang = np.degrees(np.arctan2(yy - c[1], xx - c[0]))
+    lean = (d < 2.0) & (np.abs(ang + 60) < 20) & (rho > 1.0)
+    d = np.where(lean, d - 0.02 * (rho - 1.0), d).astype(np.float32)
+    res = extract_signature(d, SigParams(depth_features=True, z_units="mm", z_ref="base"))
+    fingers = res.signature[res.signature[:, PERS] > 0.5]
+    z = fingers[np.argsort(fingers[:, PHI_M])][:, 6]  # φ from the wrist: -120 deg first
+    rho_m = fingers[np.argsort(fingers[:, PHI_M])][1, 3]
+    # outer half (ρ from (1 + ρm)/2 to ρm) against the base quarter (ρ from 1 to 1 + (ρm - 1)/4)
+    want = -20.0 * ((0.75 * (rho_m - 1.0)) - (0.125 * (rho_m - 1.0)))
+    assert z[1] == pytest.approx(want, abs=4.0)
+    assert abs(z[0]) < 3.0  # a finger offset as a whole does not lean
+    med = extract_signature(d, SigParams(depth_features=True, z_units="mm", z_ref="median"))
+    zm = med.signature[med.signature[:, PERS] > 0.5]
+    assert zm[np.argsort(zm[:, PHI_M])][0, 6] == pytest.approx(-40.0, abs=3.0)
 
 
 def test_area_weight_is_the_area_outside_the_circle():

@@ -99,11 +99,14 @@ class SigParams:
     #: the extra cost weighs a finger's reach towards the camera like its reach out of the palm
     #: in the image plane, at any distance and resolution)
     z_units: str = "radii"
-    #: what column z is measured from: "median" (the median depth inside the palm circle) or
+    #: what column z is measured from: "median" (the median depth inside the palm circle),
     #: "plane" (the plane fitted by least squares to the depth inside the palm circle, so that
-    #: a finger extended in the palm's plane has z = 0 however the whole hand is tilted
-    #: towards or away from the camera; only fingers bent out of that plane get z != 0)
-    z_ref: str = "plane"
+    #: a finger extended in the palm's plane has z = 0 however the whole hand is tilted) or
+    #: "base" (z is the depth of the outer half of the segment's protrusion less the depth of
+    #: its quarter next to the circle: how far the finger leans towards the camera along its
+    #: own length; fingers folded in front of the palm, which fill the palm circle in most
+    #: digit signs and pull the palm references nearer, do not enter it)
+    z_ref: str = "base"
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -165,10 +168,14 @@ def _flatten_border_runs(b: Boundary, runs: list[np.ndarray]) -> np.ndarray:
     return rho
 
 
-def _segment_depths(depth_m, mask, circle, segs, focal_px=None, plane=False) -> np.ndarray:
+def _segment_depths(
+    depth_m, mask, circle, segs, focal_px=None, plane=False, base=False
+) -> np.ndarray:
     """Median depth (mm) of the silhouette pixels in each segment's sector outside the palm circle,
-    relative to the median depth inside the circle; with ``focal_px``, in palm radii instead
-    (divided by the circle's metric radius r·Z/f at the palm's depth Z)."""
+    relative to the median depth inside the circle (``plane``: to the plane fitted there;
+    ``base``: the median over the outer half of the segment's protrusion relative to the median
+    over its quarter next to the circle); with ``focal_px``, in palm radii instead (divided by
+    the circle's metric radius r·Z/f at the palm's depth Z)."""
     cx, cy, r = circle
     ys, xs = np.nonzero(mask)
     z = depth_m[ys, xs].astype(np.float64) * 1000.0
@@ -187,7 +194,12 @@ def _segment_depths(depth_m, mask, circle, segs, focal_px=None, plane=False) -> 
     for k, s in enumerate(segs):
         ext = (s.phi_b - s.phi_a) % 1.0
         sel = (((ph - s.phi_a) % 1.0) <= ext) & (rr > 1.0)
-        if sel.any():
+        if base and s.rho_m > 1.0:  # outer half of the protrusion against its base quarter
+            lift = s.rho_m - 1.0
+            far, near = sel & (rr >= 1.0 + 0.5 * lift), sel & (rr < 1.0 + 0.25 * lift)
+            if far.any() and near.any():
+                out[k] = float(np.median(z[far]) - np.median(z[near]))
+        elif sel.any():
             out[k] = float(np.median(z[sel])) - palm
     if focal_px is not None:
         out /= r * palm / focal_px
@@ -330,10 +342,18 @@ def extract_signature(
         f = None
         if params.z_units == "radii":
             f = float(focal_px) if focal_px else nominal_focal_px(mask.shape[1])
-        if params.z_ref not in ("median", "plane"):
-            raise ValueError(f"SigParams.z_ref must be 'median' or 'plane', got {params.z_ref!r}")
+        if params.z_ref not in ("median", "plane", "base"):
+            raise ValueError(
+                f"SigParams.z_ref must be 'median', 'plane' or 'base', got {params.z_ref!r}"
+            )
         sig[:, Z] = _segment_depths(
-            d, mask, (cx, cy, r), [segs[k] for k in kept], f, params.z_ref == "plane"
+            d,
+            mask,
+            (cx, cy, r),
+            [segs[k] for k in kept],
+            f,
+            plane=params.z_ref == "plane",
+            base=params.z_ref == "base",
         )
     return SigResult(
         mask=mask,
