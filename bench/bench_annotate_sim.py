@@ -53,30 +53,55 @@ from dbtools.annotate.calibrate import (  # noqa: E402
     open_hand_frames,
 )
 from dbtools.annotate.fit import FitParams  # noqa: E402
-from dbtools.annotate.refine import DEFAULT_REFINE  # noqa: E402
+from dbtools.annotate.outliers import outlier_frames  # noqa: E402
+from dbtools.annotate.refine import ALL_ANGLES, DEFAULT_REFINE  # noqa: E402
 from dbtools.annotate.runner import Annotator  # noqa: E402
 from dbtools.fk import forward_kinematics  # noqa: E402
 from dbtools.handmodel import TIP_POINTS, HandModel, clip_to_limits  # noqa: E402
 
+#: a frame whose joint error exceeds this is a wrong fit (the report counts the unflagged ones)
+WRONG_FIT_MM = 20.0
 
-def run_config(name, frames, truth, angles, params, segmenter, model=None, true_model=None):
+
+def run_config(
+    name, frames, truth, angles, params, segmenter, model=None, true_model=None, times_s=None
+):
     ann = Annotator(frames[0][1], model=model or HandModel(), params=params, segmenter=segmenter)
     tm = true_model or HandModel()
-    errs, ok, times, cpu, flagged, failed, tips = [], [], [], [], 0, 0, []
-    for (depth, _intr), pose, ang in zip(frames, truth, angles, strict=False):
+    errs, ok, times, cpu, failed, tips = [], [], [], [], 0, []
+    fits = []
+    for (depth, _intr), ang in zip(frames, angles, strict=False):
         t0, c0 = time.perf_counter(), time.process_time()
         res = ann.annotate(depth, ang)
         times.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
-        flagged += not res.ok
+        fits.append(res)
+    # the session pass of annotate (``outliers``): wrong fits by the session's own standard
+    pts = np.array([np.vstack([r.pose[3:6], r.joints[list(TIP_POINTS)]]) for r in fits])
+    out, _why = outlier_frames(
+        np.array([r.residual_mm for r in fits]),
+        np.array([r.coverage for r in fits]),
+        np.array([r.ok for r in fits]),
+        None if times_s is None else np.asarray(times_s, float),
+        pts if times_s is not None else None,
+    )
+    n_outlier = int(out.sum())
+    flagged = sum((not r.ok) or bool(o) for r, o in zip(fits, out, strict=True))
+    tips_ok, wrong_unflagged = [], 0
+    for res, pose, o in zip(fits, truth, out, strict=True):
         if np.all(np.isfinite(res.joints)):
             e = np.linalg.norm(res.joints - forward_kinematics(pose, tm), axis=1)
             errs.append(e.mean())
             tips.extend(e[list(TIP_POINTS)])
-            ok.append(res.ok)
+            good = res.ok and not o
+            ok.append(good)
+            if good:
+                tips_ok.extend(e[list(TIP_POINTS)])
+                wrong_unflagged += bool(e.mean() > WRONG_FIT_MM)
         else:
             failed += 1
     e, ok = np.array(errs), np.array(ok, bool)
+    tips_ok = np.array(tips_ok) if tips_ok else np.array([np.nan])
     t = np.array(times[1:]) * 1e3  # the first frame pays the initial search and JIT compilation
     c = np.array(cpu[1:]) * 1e3
     eo = e[ok] if ok.any() else np.array([np.nan])
@@ -94,6 +119,10 @@ def run_config(name, frames, truth, angles, params, segmenter, model=None, true_
         "fingertip_err_max_mm": float(np.max(tips)),
         "unflagged_err_mean_mm": float(eo.mean()),
         "unflagged_err_p95_mm": float(np.percentile(eo, 95)),
+        "unflagged_fingertip_err_p95_mm": float(np.percentile(tips_ok, 95)),
+        "unflagged_fingertip_err_max_mm": float(np.max(tips_ok)),
+        "outlier_flagged": n_outlier,
+        "wrong_unflagged": wrong_unflagged,
         "cpu_ms_per_frame_mean": float(c.mean()),
         "cpu_ms_per_frame_p95": float(np.percentile(c, 95)),
         "ms_per_frame_mean": float(t.mean()),
@@ -103,7 +132,9 @@ def run_config(name, frames, truth, angles, params, segmenter, model=None, true_
     print(
         f"{name:34s} err mean {out['joint_err_mean_mm']:6.2f} p95 {out['joint_err_p95_mm']:6.2f} "
         f"max {out['joint_err_max_mm']:6.1f} mm, tips p95 {out['fingertip_err_p95_mm']:6.2f} (unflagged: {out['unflagged_err_mean_mm']:5.2f} / "
-        f"{out['unflagged_err_p95_mm']:5.2f}) | flagged {flagged}/{len(frames)} | CPU "
+        f"{out['unflagged_err_p95_mm']:5.2f}, tips p95 {out['unflagged_fingertip_err_p95_mm']:5.2f} max "
+        f"{out['unflagged_fingertip_err_max_mm']:5.1f}) | flagged {flagged}/{len(frames)} "
+        f"({n_outlier} outliers), unflagged > {WRONG_FIT_MM:g} mm: {wrong_unflagged} | CPU "
         f"{out['cpu_ms_per_frame_mean']:5.1f} ms/frame mean, {out['cpu_ms_per_frame_p95']:5.1f} p95 | wall "
         f"{out['ms_per_frame_mean']:5.1f} mean"
     )
@@ -127,6 +158,7 @@ def run_subject(key, subject, motion, t_ns, truth, noisy, params, res, g, args, 
         params,
         "auto",
         true_model=subject.model,
+        times_s=t_ns * 1e-9,
     )
     # calibration from the session's open-hand frames (glove angles with the same noise)
     t_all = np.arange(0, motion.duration_ns, int(1e9 / 30))
@@ -139,7 +171,12 @@ def run_subject(key, subject, motion, t_ns, truth, noisy, params, res, g, args, 
         pose, _lab, fdir = motion.at(int(t_all[i]))
         samples.append((int(i), srend.render(pose, fdir).depth, a_all[i]))
     c0 = time.process_time()
-    cal = calibrate_from_depth(srend.intrinsics, samples, HandModel())
+    cal = calibrate_from_depth(
+        srend.intrinsics,
+        samples,
+        HandModel(),
+        glove_sigma_deg=args.glove_sigma_deg if args.calibrate_angles else 0.0,
+    )
     cal_s = time.process_time() - c0
     true_f = factors_vs(subject.model, HandModel())
     print(
@@ -159,6 +196,7 @@ def run_subject(key, subject, motion, t_ns, truth, noisy, params, res, g, args, 
         "auto",
         model=cal.model,
         true_model=subject.model,
+        times_s=t_ns * 1e-9,
     )
     return cal, cal_s, true_f
 
@@ -169,6 +207,25 @@ def main() -> int:
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--glove-noise-deg", type=float, default=4.0)
     ap.add_argument(
+        "--glove-sigma-deg",
+        type=float,
+        default=None,
+        help="the glove's stated angle error given to the fit (default: the simulated glove's "
+        "noise, --glove-noise-deg)",
+    )
+    ap.add_argument(
+        "--calibrate-angles",
+        action="store_true",
+        help="the hand calibration refines each open-hand frame's angles too (prior: "
+        "--glove-sigma-deg)",
+    )
+    ap.add_argument(
+        "--refine-set",
+        choices=("all", "default"),
+        default="all",
+        help="refined configuration: MAP over all angles (all) or the bounded MCP/TM set (default)",
+    )
+    ap.add_argument(
         "--no-refine", action="store_true", help="skip the (slow) refined configuration"
     )
     ap.add_argument(
@@ -178,6 +235,8 @@ def main() -> int:
     )
     ap.add_argument("--subject-seed", type=int, default=4, help="seed of the simulated subject")
     args = ap.parse_args()
+    if args.glove_sigma_deg is None:
+        args.glove_sigma_deg = args.glove_noise_deg
     n = 60 if args.quick else 300
     motion = session_motion(30.0, seed=args.seed)
     t_ns = (
@@ -212,23 +271,65 @@ def main() -> int:
     g = f"glove +{args.glove_noise_deg:g} deg"
     if not args.mismatch_only:
         res["exact_auto"] = run_config(
-            "exact glove, auto (default)", frames, truth, exact, FitParams(), "auto"
+            "exact glove, auto (default)",
+            frames,
+            truth,
+            exact,
+            FitParams(),
+            "auto",
+            times_s=t_ns * 1e-9,
         )
         res["exact_nearest"] = run_config(
-            "exact glove, nearest silhouette", frames, truth, exact, FitParams(), "nearest"
+            "exact glove, nearest silhouette",
+            frames,
+            truth,
+            exact,
+            FitParams(),
+            "nearest",
+            times_s=t_ns * 1e-9,
         )
         res["exact_handseg"] = run_config(
-            "exact glove, handseg", frames, truth, exact, FitParams(), "handseg"
+            "exact glove, handseg",
+            frames,
+            truth,
+            exact,
+            FitParams(),
+            "handseg",
+            times_s=t_ns * 1e-9,
         )
         res["noisy_auto"] = run_config(
-            f"{g} noise, auto (default)", frames, truth, noisy, FitParams(), "auto"
+            f"{g} noise, auto (default)",
+            frames,
+            truth,
+            noisy,
+            FitParams(),
+            "auto",
+            times_s=t_ns * 1e-9,
         )
-    refined = FitParams(
-        refine=DEFAULT_REFINE, refine_common_abd_deg=10.0, refine_surface_weight=0.5
-    )
+    if args.refine_set == "all":
+        # MAP: every angle, the glove reading as a Gaussian prior at the glove's stated error,
+        # bounded at 3 sigma; self-occluded parts carry no depth evidence
+        refined = FitParams(
+            refine=ALL_ANGLES,
+            refine_common_abd_deg=10.0,
+            refine_surface_weight=0.5,
+            refine_prior_deg=args.glove_sigma_deg,
+            refine_bound_deg=3.0 * args.glove_sigma_deg,
+            refine_self_occlusion=True,
+        )
+    else:  # the previous session's configuration
+        refined = FitParams(
+            refine=DEFAULT_REFINE, refine_common_abd_deg=10.0, refine_surface_weight=0.5
+        )
     if not args.no_refine or args.mismatch_only:
         res["noisy_refined"] = run_config(
-            f"{g}, auto, refined (same shape)", frames, truth, noisy, refined, "auto"
+            f"{g}, auto, refined (same shape)",
+            frames,
+            truth,
+            noisy,
+            refined,
+            "auto",
+            times_s=t_ns * 1e-9,
         )
     # mismatched subjects, stereo depth: the default hand size and an 8 % larger hand
     calibrations = {}
@@ -260,6 +361,9 @@ def main() -> int:
             "quick": args.quick,
             "seed": args.seed,
             "glove_noise_deg": args.glove_noise_deg,
+            "glove_sigma_deg": args.glove_sigma_deg,
+            "refine_set": args.refine_set,
+            "calibrate_angles": args.calibrate_angles,
             "noisy_glove_true_wrist_err_mean_mm": float(e_or.mean()),
             "results": res,
             "calibrations": calibrations,

@@ -10,7 +10,8 @@ refinement), ``render`` (model masks, keypoint projections), ``overlay``
 (preview images), ``table`` (``annotations.parquet``), ``runner``
 (``Annotator``, ``annotate_frames``, ``write_previews``), ``calibrate`` (the
 subject's hand: digit lengths, radii and palm width from open-hand frames),
-``truth`` (the end-to-end error against a simulation's ground truth, for reports).
+``truth`` (the end-to-end error against a simulation's ground truth, for reports),
+``outliers`` (wrong fits found against the session's own fits: residual, coverage, jumps).
 
 ``annotations.parquet`` (one row per camera frame, in stream order; file
 metadata key ``handdb.annotations`` holds JSON with ``schema_version``, the
@@ -25,7 +26,8 @@ frame_time_ns         int64  frame capture time, host monotonic clock
 ok                    bool   True when no flag is set (the frame is usable ground truth)
 flags                 int64  bit set of ``fit.FLAG_*``: 1 no_hand, 2 few_points, 4 high_residual,
                              8 low_coverage, 16 low_explained, 32 no_angles, 64 aligned_excluded,
-                             128 implausible (model outside the silhouette: flipped/rotated fit)
+                             128 implausible (model outside the silhouette: flipped/rotated fit),
+                             256 outlier (a wrong fit by the session's standard: ``outliers``)
 status                str    "ok" or the comma-separated flag names
 w_rx, w_ry, w_rz      f64    wrist rotation (rotation vector, rad), hand frame -> camera
 w_tx, w_ty, w_tz      f64    wrist joint position in the camera frame, mm

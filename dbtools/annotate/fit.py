@@ -61,6 +61,7 @@ from dbtools.annotate.result import (  # noqa: F401  (re-exported: the fit's pub
     FLAG_NAMES,
     FLAG_NO_ANGLES,
     FLAG_NO_HAND,
+    FLAG_OUTLIER,
     FitParams,
     FitResult,
     flag_names,
@@ -206,6 +207,8 @@ class HandFitter:
         best = tracked
         if search or tracked is None or tracked.score < p.retry_score or tracked.flags:
             best = self._search(ctx, m, tracked, prev)
+        if p.polish_mm > 0 and np.all(np.isfinite(best.pose)):
+            best = self._polish(best, ctx)
         tm["icp"] = (time.perf_counter() - t1) * 1e3
         if p.refine:
             from dbtools.annotate.refine import refine_angles
@@ -307,6 +310,40 @@ class HandFitter:
             best = FitResult.failed(FLAG_NO_HAND, "no initial pose from the silhouette")
         best.hypotheses = n_tried
         return best
+
+    def _polish(self, best: FitResult, ctx) -> FitResult:
+        """Restarts around the chosen fit: the wrist shifted by +-``polish_mm`` along the
+        hand's width and length and turned by +-``polish_deg`` about the palm normal, each
+        refitted by the full ICP; the best-ranked one is kept.  ICP from one start stops in
+        the nearest minimum, and a flexed hand's palm centre (where the hypotheses start)
+        is uncertain by about a finger's width."""
+        p = self.params
+        surf, pts, nrm, cloud, d, sil = ctx
+        w0 = wrist_matrix(best.pose)
+        centre = w0[:3, :3] @ palm_centre_hand(self.model) + w0[:3, 3]
+        cands = [best]
+        starts = [np.array([s * p.polish_mm, 0, 0]) for s in (-1, 1)]
+        starts += [np.array([0, s * p.polish_mm, 0]) for s in (-1, 1)]
+        for off in starts:
+            w = w0.copy()
+            w[:3, 3] += w0[:3, :3] @ off
+            cands.append((w, "shift"))
+        for s in (-1, 1):
+            rz = Rotation.from_rotvec(w0[:3, :3][:, 2] * np.deg2rad(s * p.polish_deg)).as_matrix()
+            w = w0.copy()
+            w[:3, :3] = rz @ w0[:3, :3]
+            w[:3, 3] = rz @ (w0[:3, 3] - centre) + centre
+            cands.append((w, "turn"))
+        out = [best]
+        for w, _k in cands[1:]:
+            wf = self._icp(cloud, pts, nrm, w, stages=p.stages[1:])
+            r = self._score(wf, *ctx, best.init)
+            r.flags = self._flags(r)
+            out.append(r)
+        ref = max(c.support for c in out)
+        pick = max(out, key=lambda c: rank(c, ref))
+        pick.hypotheses = best.hypotheses
+        return pick
 
     def depth_mm(self, depth: np.ndarray) -> np.ndarray:
         """The depth image as float32 mm (0 = no reading)."""

@@ -31,9 +31,21 @@ from scipy.spatial.transform import Rotation
 
 from dbtools.annotate.surface import HandSurface, palm_hull
 from dbtools.camera import Intrinsics
-from dbtools.handmodel import ANGLE_LOWER, ANGLE_UPPER, DIGITS, DOF_INDEX, N_WRIST, HandModel
+from dbtools.handmodel import (
+    ANGLE_DOF,
+    ANGLE_LOWER,
+    ANGLE_UPPER,
+    DIGITS,
+    DOF_INDEX,
+    N_WRIST,
+    HandModel,
+)
 
 _FINGER_ABD = np.array([DOF_INDEX[f"{d}_mcp_abd"] for d in DIGITS[1:]])
+
+#: every joint angle: the MAP refinement (the glove reading as a Gaussian prior at the glove's
+#: stated error, ``FitParams.refine_prior_deg``; parts without depth evidence keep the reading)
+ALL_ANGLES = ANGLE_DOF
 
 #: a default set: the MCP flexion and abduction of the fingers, the thumb's TM joint
 DEFAULT_REFINE = (

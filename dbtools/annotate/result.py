@@ -22,6 +22,7 @@ FLAG_LOW_EXPLAINED = 16  # too few silhouette points explained by the model
 FLAG_NO_ANGLES = 32  # no (finite) joint angles for this frame
 FLAG_ALIGNED_EXCLUDED = 64  # the aligned glove row is unusable (glove gap, outside glove)
 FLAG_IMPLAUSIBLE = 128  # the model leaves the silhouette (flipped / rotated / on the forearm)
+FLAG_OUTLIER = 256  # a wrong fit by the session's standard (``outliers``: residual, coverage, jump)
 FLAG_NAMES = {
     FLAG_NO_HAND: "no_hand",
     FLAG_FEW_POINTS: "few_points",
@@ -31,6 +32,7 @@ FLAG_NAMES = {
     FLAG_NO_ANGLES: "no_angles",
     FLAG_ALIGNED_EXCLUDED: "aligned_excluded",
     FLAG_IMPLAUSIBLE: "implausible",
+    FLAG_OUTLIER: "outlier",
 }
 #: every flag makes the frame a failed fit, excluded from database builds by default
 EXCLUDE_FLAGS = sum(FLAG_NAMES)
@@ -100,6 +102,10 @@ class FitParams:
     #: the refinement's surface term leaves out model parts hidden by another part of the
     #: model (a fist's fingers under the palm): they carry no depth evidence
     refine_self_occlusion: bool = False
+    #: restarts around the chosen fit (``HandFitter._polish``): wrist shifts (mm) and turns (deg)
+    #: about the palm normal, each refitted; 0 = off
+    polish_mm: float = 0.0
+    polish_deg: float = 20.0
     edge_fatten_px: float = 0.0
     edge_jump_mm: float = 25.0
 

@@ -35,6 +35,7 @@ from dbtools.annotate.fit import (
     FitResult,
     HandFitter,
 )
+from dbtools.annotate.outliers import flag_outlier_rows
 from dbtools.annotate.overlay import contact_strip, crop_box, depth_to_bgr, overlay
 from dbtools.annotate.render import render_mask
 from dbtools.annotate.table import COLOR_UV_COLUMNS, DEPTH_UV_COLUMNS, decode_mask, result_row
@@ -171,6 +172,7 @@ def annotate_frames(
     color_intrinsics: Intrinsics | None = None,
     color_extrinsic: np.ndarray | None = None,
     progress: Callable[[int, FitResult], None] | None = None,
+    flag_outliers: bool = True,
 ) -> list[dict]:
     """Fit every frame; return the rows of ``annotations.parquet``.
 
@@ -180,6 +182,8 @@ def annotate_frames(
     angles_for : ``(frame, frame_index) -> (angles (21,) or None, excluded)``: the frame's
         glove angles and whether its aligned row is unusable (glove gap, ...).
     annotator : the Annotator (its state carries over between frames).
+    flag_outliers : after all frames, flag the wrong fits by the session's standard
+        (``dbtools.annotate.outliers``).
     """
     rows = []
     for i, fr in enumerate(frames):
@@ -207,6 +211,8 @@ def annotate_frames(
         )
         if progress is not None:
             progress(i, res)
+    if flag_outliers:
+        flag_outlier_rows(rows)
     return rows
 
 

@@ -41,7 +41,16 @@ def register(sub) -> None:
         default="",
         metavar="NAMES",
         help="comma-separated joint angles refined around the glove ('default': MCP flexion/"
-        "abduction and thumb TM); empty = none",
+        "abduction and thumb TM; 'all': every angle, MAP with the glove as the prior at "
+        "--glove-sigma-deg); empty = none",
+    )
+    p.add_argument(
+        "--glove-sigma-deg",
+        type=float,
+        default=4.0,
+        metavar="DEG",
+        help="with --refine: the glove's angle error after calibration (CyberGlove: a few "
+        "degrees), the Gaussian prior of the refined angles around the glove's (0: bound / 2)",
     )
     p.add_argument("--refine-bound-deg", type=float, default=15.0, metavar="DEG")
     p.add_argument(
@@ -97,7 +106,7 @@ def run(args) -> int:
     from capture.session import SessionReader
     from dbtools import aligned as AL
     from dbtools.annotate.fit import FLAG_NAMES, FitParams
-    from dbtools.annotate.refine import DEFAULT_REFINE
+    from dbtools.annotate.refine import ALL_ANGLES, DEFAULT_REFINE
     from dbtools.annotate.runner import Annotator, annotate_frames, write_previews
     from dbtools.annotate.table import FILENAME, write_annotations
     from dbtools.handmodel import ANGLE_DOF, HandModel
@@ -114,6 +123,8 @@ def run(args) -> int:
     AL.validate(aligned, str(apath))
     if args.refine.strip() == "default":
         refine = DEFAULT_REFINE
+    elif args.refine.strip() == "all":
+        refine = ALL_ANGLES
     else:
         refine = tuple(n.strip() for n in args.refine.split(",") if n.strip())
     bad = [n for n in refine if n not in ANGLE_DOF]
@@ -127,6 +138,8 @@ def run(args) -> int:
         raise UserError(f"--hand-scale: {e}") from None
     if not 0 <= args.surface_weight <= 5:
         raise UserError(f"--surface-weight must be in 0..5, got {args.surface_weight}")
+    if not 0 <= args.glove_sigma_deg <= 20:
+        raise UserError(f"--glove-sigma-deg must be in 0..20, got {args.glove_sigma_deg}")
     if not 0 <= args.common_abd_deg <= 30:
         raise UserError(f"--common-abd-deg must be in 0..30, got {args.common_abd_deg}")
     params = FitParams(
@@ -135,6 +148,8 @@ def run(args) -> int:
         max_residual_mm=args.max_residual_mm,
         refine_common_abd_deg=args.common_abd_deg if refine else 0.0,
         refine_surface_weight=args.surface_weight,
+        refine_prior_deg=args.glove_sigma_deg,
+        refine_self_occlusion=True,
     )
 
     by_seq = {int(s): i for i, s in enumerate(aligned["frame_seq"].to_numpy())}
