@@ -7,6 +7,12 @@ four of docs/mutation.md: ``sync/`` (all its files together), ``dbtools/sampling
 ``recognizers/sig/emd.py`` and ``glove/protocol.py``.
 
     python tests/_mutation_scores.py [--files]
+    python tests/_mutation_scores.py --sample sync 600     # names of 600 random sync mutants
+
+``--sample MODULE N`` prints N mutant names of a module's files drawn at random (seed 0) from
+the generated mutants, for ``make mutation MUTANTS="$(...)"`` when the whole module takes longer
+than there is time for; the scores of the drawn mutants then estimate the module's score (the
+95 % interval printed with ``--sample-score MODULE N``).
 """
 
 from __future__ import annotations
@@ -26,11 +32,23 @@ MODULES = {
 }
 
 
+def _read(meta: Path) -> dict:
+    """A .meta file's exit codes (mutmut may be rewriting it: read again until it parses)."""
+    import time
+
+    for _ in range(50):
+        try:
+            return json.loads(meta.read_text()).get("exit_code_by_key", {})
+        except json.JSONDecodeError:
+            time.sleep(0.1)
+    raise RuntimeError(f"{meta}: not valid JSON")
+
+
 def _counts(root: Path) -> dict[str, Counter]:
     out: dict[str, Counter] = {}
     for meta in sorted(root.rglob("*.py.meta")):
         rel = meta.relative_to(root).as_posix()[: -len(".meta")]
-        codes = json.loads(meta.read_text()).get("exit_code_by_key", {})
+        codes = _read(meta)
         c = Counter(status_by_exit_code[code] for code in codes.values())
         c["total"] = len(codes)
         out[rel] = c
@@ -48,11 +66,47 @@ def _line(name: str, c: Counter) -> str:
     )
 
 
+def _mutant_names(root: Path, module: str) -> list[str]:
+    match = MODULES[module if module.endswith((".py", "/")) else module + "/"]
+    names = []
+    for meta in sorted(root.rglob("*.py.meta")):
+        rel = meta.relative_to(root).as_posix()[: -len(".meta")]
+        if match(rel):
+            names += sorted(_read(meta))
+    return names
+
+
+def _sample(root: Path, module: str, n: int) -> list[str]:
+    import random
+
+    names = _mutant_names(root, module)
+    return sorted(random.Random(0).sample(names, min(n, len(names))))
+
+
+def _sample_score(root: Path, module: str, n: int) -> None:
+    codes = {}
+    for meta in root.rglob("*.py.meta"):
+        codes.update(_read(meta))
+    st = Counter(status_by_exit_code[codes[m]] for m in _sample(root, module, n))
+    done = sum(st.values()) - st["not checked"] - st["skipped"]
+    k = st["killed"] + st["timeout"]
+    p = k / done if done else float("nan")
+    half = 1.96 * (p * (1 - p) / done) ** 0.5 if done else float("nan")
+    print(f"{module}: {k} of {done} sampled mutants killed: {100 * p:.1f} % +- {100 * half:.1f} %")
+    print("  " + ", ".join(f"{name} {c}" for name, c in sorted(st.items())))
+
+
 def main(argv: list[str]) -> int:
     root = Path("mutants")
     if not root.is_dir():
         print("no mutants/ folder: run `make mutation` first", file=sys.stderr)
         return 1
+    if argv[:1] == ["--sample"]:
+        print(" ".join(_sample(root, argv[1], int(argv[2]))))
+        return 0
+    if argv[:1] == ["--sample-score"]:
+        _sample_score(root, argv[1], int(argv[2]))
+        return 0
     per_file = _counts(root)
     head = f"{'module':28s} {'total':>6s} {'killed':>7s} {'survived':>8s} {'no tests':>8s} {'unrun':>8s}  score"
     print(head)

@@ -159,3 +159,21 @@ def test_shape_errors_name_the_shape():
     with pytest.raises(ValueError, match=r"\(k, 7\)"):
         nearest(S[:, :3], *_pack([S]), np.array([0]), 1)
     assert sig_distance(S.tolist(), S) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_nearest_prunes_by_default():
+    """Entries far from the query are never solved: their lower bound exceeds the k-th best."""
+    rng = np.random.default_rng(8)
+    q = _rsig(rng, 3, 0.2, 0.4)
+    near = [q + rng.normal(0, 0.002, q.shape) for _ in range(3)]
+    far = [_rsig(rng, 3, 0.6, 0.9) for _ in range(9)]
+    for s in near:
+        s[:, 5] = np.abs(s[:, 5])
+    sigs = near + far
+    data, offsets = _pack(sigs)
+    cand = np.arange(len(sigs), dtype=np.int64)
+    e, d, solved = nearest(q, data, offsets, cand, 2)
+    e_all, d_all, solved_all = nearest(q, data, offsets, cand, 2, prune=False)
+    assert e.tolist() == e_all.tolist() and np.allclose(d, d_all)
+    assert set(e.tolist()) <= {0, 1, 2} and solved_all == len(sigs)
+    assert solved < len(sigs)

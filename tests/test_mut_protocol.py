@@ -258,3 +258,62 @@ def test_parse_16bit_garbage_partial_header_and_errors():
     q2 = StreamParser(f, lookahead=True)
     q2.feed(b"\x01" + good, 1)
     assert _records(q2.feed(b"Q", 2)) == []
+
+
+def test_8bit_skips_exactly_one_byte_after_a_false_header():
+    """A byte that looks like a header but starts no valid record costs that byte only: the
+    record (or error reply) right behind it is kept."""
+    f = LinkFormat("8bit", 18, timestamp=False, status=False)
+    good = encode_record(np.arange(1, 19), f)
+    p = StreamParser(f)
+    out = p.feed(b"S" + good, 1)  # the false record's terminator is a raw byte, not 0
+    assert len(_records(out)) == 1 and _events(out, "resync")[0].nbytes == 1
+    out = p.feed(b"S" + b"es" + bytes(20), 2)  # zero in the false body; an error reply behind it
+    ev = _events(out, "error_reply")
+    assert len(ev) == 1 and ev[0].code == "s" and ev[0].host_ns == 2
+    p.reset()
+    # garbage, then an error reply: skipped up to the 'e'
+    out = p.feed(b"\x01\x02eg", 3)
+    assert [e.kind for e in out] == ["resync", "error_reply"] and out[0].nbytes == 2
+    # error in place of the terminator, exactly the bytes of it: reported at once
+    out = p.feed(good[:-1] + b"eg", 4)
+    assert len(out) == 1 and out[0].kind == "error_reply"
+    assert (out[0].host_ns, out[0].code, out[0].what, out[0].nbytes) == (
+        4,
+        "g",
+        "glove_unplugged",
+        len(good) + 1,
+    )
+    # 'e' in place of the terminator, then no code: one byte skipped, the next record kept
+    out = p.feed(good[:-1] + b"e" + good, 5)
+    assert len(_records(out)) == 1 and _events(out, "resync")[0].nbytes == len(good)
+
+
+def test_8bit_device_time_is_an_integer_floor():
+    f = LinkFormat("8bit", 18, timestamp=True, status=False, tick_hz=7)
+    t = 10 * 10**9 // 7 + 1  # encodes as 10 ticks
+    (r,) = _records(StreamParser(f).feed(encode_record(np.arange(1, 19), f, device_time_ns=t), 1))
+    assert r.device_time_ns == 10 * 10**9 // 7 and isinstance(r.device_time_ns, int)
+
+
+def test_reset_requires_confirmation_again():
+    f = LinkFormat("8bit", 18, timestamp=False, status=False)
+    good = encode_record(np.arange(1, 19), f)
+    p = StreamParser(f, lookahead=True)
+    p.feed(good + good[:1], 1)
+    assert len(_records(p.feed(good[1:], 2))) == 1  # in sync: no wait
+    p.reset()
+    assert p.feed(good, 3) == [] and p.pending == len(good)  # after a reset: wait again
+
+
+def test_16bit_error_reply_times():
+    f = LinkFormat("16bit", 18)
+    p = StreamParser(f)
+    (ev,) = p.feed(b"es", 42)
+    assert (ev.kind, ev.host_ns, ev.code, ev.what, ev.nbytes) == (
+        "error_reply",
+        42,
+        "s",
+        "sample_error",
+        2,
+    )
