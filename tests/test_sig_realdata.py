@@ -66,3 +66,31 @@ def test_ntu_v_sign_fingers_get_like_masses_by_area(shared_data):
     assert len(ratios["area"]) >= 20 and len(ratios["paper"]) >= 20
     assert np.median(ratios["area"]) < 1.4
     assert np.median(ratios["area"]) < np.median(ratios["paper"]) - 0.15
+
+
+def test_ntu_one_subject_left_out(shared_data):
+    """Fit on NTU P2-P5 (whole frames), query P1: the SIG methods' own signature and index."""
+    from dbtools.importers.ntu import KINECT_V1_NOMINAL
+    from recognizers.sig.emd import EmdParams
+    from recognizers.sig.index import IndexParams, SignatureIndex
+    from recognizers.sig.methods import SIG_INDEX
+    from recognizers.sig.signature import SigParams
+
+    ntu = shared_subdir(shared_data, "ntu-hand-digits") / "Depth"
+    sp, rows = SigParams(), []
+    for f in sorted(ntu.glob("P[1-5]/G*/*.png")):
+        d = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+        rows.append(
+            (
+                f.parent.parent.name,
+                f.parent.name,
+                extract_signature(d, sp, KINECT_V1_NOMINAL.fx).signature,
+            )
+        )
+    assert len(rows) == 500
+    train = [(g, s) for p, g, s in rows if p != "P1"]
+    test = [(g, s) for p, g, s in rows if p == "P1"]
+    for params, floor in ((SIG_INDEX, 0.97), (IndexParams(speedups=False), 0.97)):
+        index = SignatureIndex([s for _, s in train], params)
+        hits = [train[int(index.query(s, 1, EmdParams())[0][0])][0] == g for g, s in test]
+        assert np.mean(hits) >= floor, params
