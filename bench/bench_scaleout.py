@@ -22,7 +22,10 @@ Beside the wall time, for the machine this runs on (2 cores shared with other wo
 - ``cpu_speedup``: serial CPU / (client CPU + critical task CPU), the speed-up the run would
   have had with a free core per process; ``amdahl_bound``: the most the serial sections allow;
 - ``load_1min`` and ``machine_idle_cores``: the load average and the idle cores (/proc/stat)
-  during each run, i.e. how much free CPU the machine allowed.
+  during each run, and ``cores_used``: the CPU all processes of the run got per second of
+  wall time, i.e. how much CPU the machine allowed.  (Linux groups a session's processes
+  for the scheduler (autogroup): on a busy machine a run gets its group's share, however
+  many worker processes it starts, and the wall speed-up stays near 1.)
 
 Run: .venv/bin/python bench/bench_scaleout.py [--quick] [--per-label N]
 """
@@ -87,7 +90,7 @@ def _run(train, test, out: Path, ex) -> dict:
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="100 frames per letter (< 5 min)")
+    ap.add_argument("--quick", action="store_true", help="200 frames per letter (< 5 min)")
     ap.add_argument("--per-label", type=int, default=None, help="frames per letter to import")
     args = ap.parse_args()
     from dbtools.executor import pin_threads
@@ -103,7 +106,7 @@ def main() -> int:
     if not src.is_dir():
         print(f"skipped: the ASL crops are not at {src} (set HANDDB_DATA)")
         return 0
-    per_label = args.per_label or (100 if args.quick else None)
+    per_label = args.per_label or (200 if args.quick else None)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
 
@@ -155,6 +158,7 @@ def main() -> int:
                     "client_cpu_s": cpu,
                     "task_cpu_s": st["task_cpu_s"],
                     "critical_cpu_s": st["critical_cpu_s"],
+                    "task_wall_s": st["task_wall_s"],
                     "tasks": st["tasks"] + st["jobs"],
                     "per_worker_task_cpu_s": list(st["per_worker_cpu_s"].values()),
                     "worker_process_cpu_s": sum(
@@ -163,13 +167,17 @@ def main() -> int:
                     "scatter_s": st.get("scatter_s", 0.0),
                     "load_1min": [load0, os.getloadavg()[0]],
                     "machine_idle_cores": ncores * (idle1 - idle0) / max(tot1 - tot0, 1.0),
+                    "cores_used": (cpu + sum(v - kids0.get(pid, 0.0) for pid, v in kids1.items()))
+                    / wall,
                     "accuracy": {m: res[m]["accuracy"] for m in METHODS},
                 }
             answers[name] = _predictions(tmp / f"run{k}")
             print(
                 f"{name:26s} wall {wall:6.1f} s  client CPU {cpu:5.1f} s  task CPU "
-                f"{r['task_cpu_s']:5.1f} s (busiest worker {r['critical_cpu_s']:5.1f} s)  "
-                f"worker processes {r['worker_process_cpu_s']:5.1f} s  load {load0:.1f}  "
+                f"{r['task_cpu_s']:5.1f} s (busiest worker {r['critical_cpu_s']:5.1f} s, task wall "
+                f"{r['task_wall_s']:5.1f} s)  "
+                f"worker processes {r['worker_process_cpu_s']:5.1f} s  cores used "
+                f"{r['cores_used']:.2f}  load {load0:.1f}  "
                 f"idle cores {r['machine_idle_cores']:.2f}  (start {start_s:.1f} s, "
                 f"warm-up {warm_s:.1f} s)",
                 flush=True,

@@ -100,9 +100,37 @@ def _from_ref(item: Any) -> Any:
     return db[rows[sid]]
 
 
+class SharedRef(str):
+    """Path of a pickled ``shared`` object on a file system the workers share: what a Dask
+    task carries instead of the object (each worker loads it once per map)."""
+
+    __slots__ = ()
+
+
+#: per worker process: shared-object file -> the object (the last few, newest last)
+_SHARED: dict[str, Any] = {}
+_SHARED_KEEP = 4
+
+
+def _load_shared(shared: Any) -> Any:
+    if not isinstance(shared, SharedRef):
+        return shared
+    obj = _SHARED.get(shared)
+    if obj is None:
+        import pickle
+
+        with open(shared, "rb") as f:
+            obj = pickle.load(f)
+        _SHARED[shared] = obj
+        while len(_SHARED) > _SHARED_KEEP:
+            _SHARED.pop(next(iter(_SHARED)))
+    return obj
+
+
 def _call_with(fn: Callable, shared: Any, chunk: Sequence) -> tuple[list, int, float, float]:
     """One task: ``fn`` over a chunk; (results, worker pid, task CPU s, task wall s)."""
     c0, w0 = time.thread_time(), time.perf_counter()
+    shared = _load_shared(shared)
     out = [fn(shared, _from_ref(x)) for x in chunk]
     return out, os.getpid(), time.thread_time() - c0, time.perf_counter() - w0
 
@@ -178,6 +206,8 @@ class Executor(ABC):
     """Maps ``fn(shared, item)`` over items; results in input order."""
 
     workers: int = 1
+    #: True when ``map`` runs in the caller's process (the serial executor)
+    in_process: bool = False
     #: work counters of the workers (``new_stats``); the serial executor counts nothing
     stats: dict
 
@@ -203,6 +233,8 @@ class Executor(ABC):
 
 
 class SerialExecutor(Executor):
+    in_process = True
+
     def __init__(self) -> None:
         self.stats = new_stats()
 
@@ -251,35 +283,65 @@ class ProcessExecutor(Executor):
             self._pool = None
 
 
+#: Dask settings of a local cluster (the nanny hands them to the worker processes): fewer
+#: of the servers' periodic callbacks, each of which takes the GIL from a task
+_QUIET_CLUSTER = {
+    "distributed.worker.profile.enabled": False,  # stack sampling every 10 ms
+    "distributed.admin.system-monitor.gil.enabled": False,  # GIL polling every 1 ms
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.admin.tick.interval": "500ms",  # event-loop health check, every 20 ms
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.scheduler.work-stealing": False,  # tasks are queued on the scheduler anyway
+    "distributed.scheduler.active-memory-manager.start": False,
+}
+
+
 class DaskExecutor(Executor):
     """Dask distributed: ``address`` of a running scheduler, or ``local:N`` for a local cluster.
 
     A local cluster has N worker processes of one thread each (``processes=True``,
     ``threads_per_worker=1``), every library in them pinned to one thread.  Each ``map``
-    broadcasts ``shared`` once to every worker and sends the samples as (folder, id) in
-    ``workers * chunks_per_worker`` tasks; the workers read the frames from the folder.
+    sends the samples as (folder, id) in ``workers * chunks_per_worker`` tasks; the workers
+    read the frames from the folder.  ``shared`` is pickled once per map into ``shared_dir``
+    (a folder every worker sees: a temporary folder for a local cluster) and the tasks carry
+    its path; each worker loads it once.  Without a ``shared_dir`` (a remote scheduler) it is
+    broadcast to every worker with ``Client.scatter``, which costs several scheduler round
+    trips per map (seconds on a loaded machine).
     """
 
-    def __init__(self, address: str, chunks_per_worker: int = 4) -> None:
+    def __init__(
+        self, address: str, chunks_per_worker: int = 4, shared_dir: str | None = None
+    ) -> None:
         try:
             from distributed import Client, LocalCluster
         except ImportError:
             raise UserError("--scheduler needs Dask: pip install 'handdb[dask]'") from None
         self._cluster = None
+        self._tmp = None
         if address.startswith("local:"):
             n_text = address.split(":", 1)[1] or "2"
             if not n_text.isdigit() or int(n_text) < 1:
                 raise UserError(f"--scheduler local:N needs N >= 1 workers, got {address!r}")
             import logging
 
-            self._cluster = LocalCluster(
-                n_workers=int(n_text),
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=None,
-                silence_logs=logging.ERROR,
-            )
+            import dask
+
+            # the servers' own monitors take the GIL from the task thread many times a second;
+            # on a loaded machine each hand-over waits for a time slice
+            with dask.config.set(_QUIET_CLUSTER):
+                self._cluster = LocalCluster(
+                    n_workers=int(n_text),
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=logging.ERROR,
+                )
             self.client = Client(self._cluster)
+            if shared_dir is None:
+                import tempfile
+
+                self._tmp = tempfile.TemporaryDirectory(prefix="handdb-dask-")
+                shared_dir = self._tmp.name
         else:
             try:
                 self.client = Client(address, timeout="10s")
@@ -288,20 +350,39 @@ class DaskExecutor(Executor):
         self.client.run(pin_threads)
         self.workers = max(1, len(self.client.scheduler_info()["workers"]))
         self.chunks_per_worker = chunks_per_worker
+        self.shared_dir = shared_dir
         self.stats = new_stats()
         self.stats["scatter_s"] = 0.0
+
+    def _share(self, shared: Any) -> Any:
+        """What the tasks carry for ``shared``: a file path, or a scattered future."""
+        if self.shared_dir is None:
+            return self.client.scatter([shared], broadcast=True)[0]
+        import pickle
+        import uuid
+
+        # one file per map (a fresh copy per map and worker, as a scatter would give)
+        path = os.path.join(self.shared_dir, f"shared-{uuid.uuid4().hex}.pkl")
+        with open(path + ".tmp", "wb") as f:
+            pickle.dump(shared, f, protocol=pickle.HIGHEST_PROTOCOL)
+        os.replace(path + ".tmp", path)  # a worker never sees half a file
+        return SharedRef(path)
 
     def map(self, fn, items, shared=None):
         items = list(items)
         if not items:
             return []
         t0 = time.perf_counter()
-        shared_f = self.client.scatter([shared], broadcast=True)[0] if shared is not None else None
+        shared_f = self._share(shared) if shared is not None else None
         self.stats["scatter_s"] += time.perf_counter() - t0
         chunks = _chunks([_to_ref(x) for x in items], self.workers * self.chunks_per_worker)
-        futures = [self.client.submit(_call_with, fn, shared_f, c, pure=False) for c in chunks]
-        parts = self.client.gather(futures)
-        del futures, shared_f  # the scattered object is released on the workers
+        try:
+            futures = [self.client.submit(_call_with, fn, shared_f, c, pure=False) for c in chunks]
+            parts = self.client.gather(futures)
+        finally:
+            if isinstance(shared_f, SharedRef):
+                os.unlink(shared_f)
+        del futures, shared_f  # a scattered object is released on the workers
         return _count(self.stats, parts)
 
     def submit(self, fn, *args):
@@ -314,6 +395,8 @@ class DaskExecutor(Executor):
         self.client.close()
         if self._cluster is not None:
             self._cluster.close()
+        if self._tmp is not None:
+            self._tmp.cleanup()
 
 
 def make_executor(workers: int | None = None, scheduler: str | None = None) -> Executor:

@@ -104,3 +104,40 @@ def test_perturbed_copies_reach_workers_with_their_own_frames(tmp_path):
     assert want != SerialExecutor().map(_frame_digest, list(db), "x")  # the noise is there
     with ProcessExecutor(2) as ex:
         assert ex.map(_frame_digest, moved, "x") == want
+
+
+def _whoami(shared, x):
+    import os
+
+    return x * shared["offset"], os.getpid()
+
+
+def test_dask_shares_through_a_file_counts_work_and_runs_jobs(tmp_path):
+    """A local cluster's tasks carry the path of the pickled shared object (removed after the
+    map); the counters hold every task and the CPU of each worker; submit runs one job."""
+    pytest.importorskip("distributed")
+    import os
+
+    from dbtools.executor import SharedRef, _load_shared
+
+    with make_executor(scheduler="local:2") as ex:
+        got = ex.map(_whoami, list(range(40)), SHARED)
+        assert [v for v, _ in got] == [x * 0.25 for x in range(40)]
+        assert os.getpid() not in {pid for _, pid in got}  # the work ran in the workers
+        assert os.listdir(ex.shared_dir) == []  # the shared file is gone after the map
+        st = ex.stats
+        assert st["maps"] == 1 and st["tasks"] == 2 * ex.chunks_per_worker
+        assert set(st["per_worker_cpu_s"]) <= {pid for _, pid in got}
+        assert 0.0 <= st["critical_cpu_s"] <= st["task_cpu_s"]
+        assert ex.submit(_work, SHARED, 3).result() == _work(SHARED, 3)
+        assert ex.stats["jobs"] == 1
+    ref = tmp_path / "shared.pkl"
+    ref.write_bytes(__import__("pickle").dumps({"offset": 2.0}))
+    assert _load_shared(SharedRef(str(ref))) == {"offset": 2.0}
+    assert _load_shared(SHARED) is SHARED
+
+
+def test_bad_local_cluster_size_is_a_user_error():
+    pytest.importorskip("distributed")
+    with pytest.raises(UserError, match="local:N"):
+        make_executor(scheduler="local:two")
