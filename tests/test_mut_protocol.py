@@ -317,3 +317,40 @@ def test_16bit_error_reply_times():
         "sample_error",
         2,
     )
+
+
+def test_16bit_byte_by_byte_with_prefix_and_several_records_at_once():
+    f = LinkFormat("16bit", 18)
+    raw = np.arange(200, 218)
+    p = StreamParser(f)
+    rec = _rec16(raw, 9, b"e1S")
+    out = []
+    for k in range(len(rec)):
+        out += p.feed(rec[k : k + 1], k)
+    (r,) = _records(out)
+    assert r.raw.dtype == np.uint16 and r.raw.tolist() == raw.tolist() and r.host_ns == len(rec) - 1
+    assert not _events(out)
+    # three records behind garbage in one read: all three, in order
+    recs = [_rec16(raw, t) for t in (1, 2, 3)]
+    out = p.feed(b"\x07\x07" + b"".join(recs), 50)
+    assert [x.device_time_ns for x in _records(out)] == [1_000_000, 2_000_000, 3_000_000]
+    assert _events(out, "resync")[0].nbytes == 2
+    # garbage, an error reply, then a record
+    out = p.feed(b"\x07es" + recs[0], 51)
+    assert [type(x).__name__ for x in out] == ["ParseEvent", "ParseEvent", "Record"]
+    assert out[1].code == "s"
+    # a stray prefix of 4 bytes is not one
+    assert _records(p.feed(_rec16(raw, 4, b"abcS"), 52)) == []
+
+
+def test_16bit_truncated_record_fed_byte_by_byte():
+    f = LinkFormat("16bit", 18)
+    raw = np.arange(300, 318)
+    full = _rec16(raw, 11)
+    data = full[:25] + full + full
+    p = StreamParser(f)
+    out = []
+    for k in range(len(data)):
+        out += p.feed(data[k : k + 1], k)
+    assert [x.device_time_ns for x in _records(out)] == [11_000_000, 11_000_000]
+    assert [e.nbytes for e in _events(out, "resync")] == [25]
