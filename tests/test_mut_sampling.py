@@ -249,3 +249,24 @@ def test_parallel_switch_gives_the_same_result(monkeypatch):
     monkeypatch.setattr(S, "_PARALLEL_MIN_WORK", 0)
     par = low_dispersion_sample(X, max_samples=20)
     assert list(par.order) == list(serial.order) and par.dispersion == serial.dispersion
+
+
+def test_sample_poses_defaults_and_given_positions():
+    rng = np.random.default_rng(19)
+    poses = np.zeros((12, N_POSE))
+    poses[:, 6:] = rng.uniform(0, 0.005, (12, 21))  # all within 0.3 degrees of each other
+    r = sample_poses(poses)
+    assert len(r.order) == 12 and r.stop_reason == "exhausted" and r.epsilon == 0.0
+    given = rng.normal(size=(12, 20, 3))
+    rp = sample_poses(poses, metric="positions", positions=given, max_samples=5)
+    ref = low_dispersion_sample(given.reshape(12, 60), group=3, max_samples=5)
+    assert list(rp.order) == list(ref.order)
+    two = low_dispersion_sample(given.reshape(12, 60), group=3, max_samples=2)
+    assert two.summary()["farthest_pair_distance"] == pytest.approx(
+        _dmat(given.reshape(12, 60), 3).max()
+    )
+
+
+def test_pose_features_are_float64():
+    P, _ = pose_features(np.zeros((3, N_POSE)), "positions", positions=np.ones((3, 20, 3), int))
+    assert P.dtype == np.float64
