@@ -524,7 +524,9 @@ def test_mapping_uncertainty_and_session_refinement(synced):
     assert sr["residual_rms_ms"] == pytest.approx(np.sqrt(np.mean(res[inl] ** 2)))
     assert sr["prior_drift_ppm"] == f.prior[0] and sr["prior_se_ppm"] == f.prior[1]
     e0, j0 = f.events[0], sr["timing_events"][0]
-    assert j0 == {
+    assert {
+        k: j0[k] for k in ("time_s", "offset_ms", "residual_ms", "r", "openness_change", "inlier")
+    } == {
         "time_s": round((e0.t_ns - r.origin_ns) / 1e9, 4),
         "offset_ms": e0.offset_ns / 1e6,
         "residual_ms": float(res[0]),
