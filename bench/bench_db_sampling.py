@@ -13,7 +13,14 @@ Cases (times are wall clock on a shared 2-core machine; numba kernels warmed up 
 
 Reference in the same run (cases 2 and 4): a plain numba farthest-point sampler of the same
 data (every row's distance to each new sample, parallel over rows, no pruning), started from
-the same pair; printed as ours / plain, with a check that both chose the same samples.
+the same pair; printed as ours / plain, with a check that both chose the same samples. At the
+full size of case 4 the plain sampler would take many minutes, so it runs the first
+``--plain-samples`` samples only, against ours timed to the same number in the same run.
+
+Times are wall clock and CPU (``time.process_time``: all threads of this process); on a loaded
+machine the CPU time is the figure that does not depend on what else runs. Case 4 also times
+our first ``--plain-samples`` samples on one thread: CPU(1 thread) / CPU(2 threads) is the
+parallel efficiency of the work (1.0 = no overhead from the second thread).
 
 Usage: ``.venv/bin/python bench/bench_db_sampling.py [--quick] [--worst-case]``; writes
 ``bench/results/db_sampling.json``.
@@ -91,30 +98,52 @@ def plain_fps(X, first, second, k):
     return order
 
 
-def run_plain(X: np.ndarray, ours: dict, order: np.ndarray) -> None:
-    """Time plain_fps on X from ours' first pair; add the ratio to ``ours``."""
-    t = time.perf_counter()
-    o = plain_fps(X, int(order[0]), int(order[1]), len(order))
-    wall = time.perf_counter() - t
+def run_plain(X: np.ndarray, ours: dict, order: np.ndarray, k_plain: int | None = None) -> None:
+    """Time plain_fps on X from ours' first pair (its first ``k_plain`` samples, default all);
+    add the ratio to ``ours`` (ours timed to the same number of samples in this run)."""
+    k = len(order) if k_plain is None else min(k_plain, len(order))
+    if k < len(order):  # ours to the same number of samples, for the ratio
+        prefix = run_case(f"  ours, first {k:,} samples", X, 1, eps=0.0, k=k, quiet=True)
+        it_s, it_cpu, tot_s = prefix["iterations_s"], prefix["iterations_cpu_s"], prefix["wall_s"]
+    else:
+        it_s, it_cpu, tot_s = ours["iterations_s"], ours["iterations_cpu_s"], ours["wall_s"]
+    t, c = time.perf_counter(), time.process_time()
+    o = plain_fps(X, int(order[0]), int(order[1]), k)
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
     ours.update(
+        plain_samples=k,
         plain_fps_s=wall,
-        ratio_iterations_to_plain=ours["iterations_s"] / wall,
-        ratio_total_to_plain=ours["wall_s"] / wall,
-        plain_same_samples=bool(np.array_equal(np.sort(o), np.sort(order))),
+        plain_fps_cpu_s=cpu,
+        ours_same_samples_iterations_s=it_s,
+        ours_same_samples_iterations_cpu_s=it_cpu,
+        ratio_iterations_to_plain=it_s / wall,
+        ratio_iterations_to_plain_cpu=it_cpu / cpu,
+        ratio_total_to_plain=tot_s / wall,
+        plain_same_samples=bool(np.array_equal(o, order[:k])),
     )
     print(
-        f"  {'plain numba farthest-point':<34} same data, same start: {wall:7.3f} s -> ours/plain "
-        f"{ours['ratio_iterations_to_plain']:.2f} (iterations), {ours['ratio_total_to_plain']:.2f} "
-        f"(with the exact farthest pair); same samples: {ours['plain_same_samples']}"
+        f"  {'plain numba farthest-point':<34} same data, same start, {k:,} samples: {wall:7.3f} s "
+        f"(CPU {cpu:.2f} s) -> ours/plain {ours['ratio_iterations_to_plain']:.2f} wall, "
+        f"{ours['ratio_iterations_to_plain_cpu']:.2f} CPU (iterations), "
+        f"{ours['ratio_total_to_plain']:.2f} (with the exact farthest pair); same samples: "
+        f"{ours['plain_same_samples']}"
     )
 
 
 def run_case(
-    name: str, X: np.ndarray, g: int, *, eps: float, k: int | None, unit: str = "deg"
+    name: str,
+    X: np.ndarray,
+    g: int,
+    *,
+    eps: float,
+    k: int | None,
+    unit: str = "deg",
+    quiet: bool = False,
 ) -> dict:
-    t = time.perf_counter()
+    load = os.getloadavg()[0]
+    t, c = time.perf_counter(), time.process_time()
     r = low_dispersion_sample(X, group=g, epsilon=eps, max_samples=k)
-    wall = time.perf_counter() - t
+    wall, cpu = time.perf_counter() - t, time.process_time() - c
     out = {
         "order": r.order,
         "case": name,
@@ -127,17 +156,21 @@ def run_case(
         "unit": unit,
         "stop_reason": r.stop_reason,
         "wall_s": wall,
+        "cpu_s": cpu,
+        "load_average_1min": load,
         "farthest_pair_s": r.timings_s["farthest_pair"],
         "iterations_s": r.timings_s["iterations"],
+        "iterations_cpu_s": r.cpu_s["iterations"],
         "pair_candidates": r.pair_stats.get("candidate_pairs"),
         "distances_measured": r.distances_measured,
         "farthest_pair_distance": float(r.insert_distance[1]) if len(r.order) > 1 else None,
     }
-    print(
-        f"  {name:<34} |Omega| {len(X):>7} -> |Lambda| {len(r.order):>6}  eps {eps:>5} max {str(k):>6}  "
-        f"{wall:7.3f} s (pair {r.timings_s['farthest_pair']:.3f} s)  dispersion {r.dispersion:7.3f} {unit}"
-        f"  [{r.stop_reason}]"
-    )
+    if not quiet:
+        print(
+            f"  {name:<34} |Omega| {len(X):>7} -> |Lambda| {len(r.order):>6}  eps {eps:>5} max {str(k):>6}  "
+            f"{wall:7.3f} s, CPU {cpu:.2f} s (pair {r.timings_s['farthest_pair']:.3f} s)  "
+            f"dispersion {r.dispersion:7.3f} {unit}  [{r.stop_reason}]  load {load:.1f}"
+        )
     return out
 
 
@@ -159,6 +192,12 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="smaller sizes (CI smoke run)")
     ap.add_argument(
         "--worst-case", action="store_true", help="also sample uniform random poses (minutes)"
+    )
+    ap.add_argument(
+        "--plain-samples",
+        type=int,
+        default=None,
+        help="samples the plain reference draws in case 4 (default: all with --quick, else 500)",
     )
     args = ap.parse_args()
     import numba
@@ -184,7 +223,9 @@ def main() -> int:
     big = recording_poses(n_big, 200.0, seed=2)
     Xb, gb = pose_features(big, "angles")
     results.append(run_case(f"recording{n_big} max={k_big}", Xb, gb, eps=0.0, k=k_big))
-    run_plain(Xb, results[-1], results[-1]["order"])
+    run_plain(
+        Xb, results[-1], results[-1]["order"], None if args.quick else args.plain_samples or 500
+    )
 
     print("3. LIBRAS CyberGlove, 3,100 real poses")
     lib = libras_poses()
@@ -204,7 +245,26 @@ def main() -> int:
         )
         U = np.rad2deg(np.random.default_rng(3).uniform(ANGLE_LOWER, ANGLE_UPPER, size=(n_big, 21)))
         results.append(run_case(f"uniform{n_big} max={k_big}", U, 1, eps=0.0, k=k_big))
-        run_plain(U, results[-1], results[-1]["order"])
+        k_plain = args.plain_samples or (k_big if args.quick else 500)
+        run_plain(U, results[-1], results[-1]["order"], k_plain)
+        # parallel efficiency: the same first samples on one thread, CPU against CPU
+        k_eff = min(k_plain, k_big)
+        two = run_case("", U, 1, eps=0.0, k=k_eff, quiet=True)
+        numba.set_num_threads(1)
+        one = run_case("", U, 1, eps=0.0, k=k_eff, quiet=True)
+        numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+        eff = one["iterations_cpu_s"] / two["iterations_cpu_s"]
+        results[-1].update(
+            efficiency_samples=k_eff,
+            iterations_cpu_1_thread_s=one["iterations_cpu_s"],
+            iterations_cpu_2_threads_s=two["iterations_cpu_s"],
+            parallel_efficiency_cpu=eff,
+        )
+        print(
+            f"  parallel efficiency, first {k_eff:,} samples: CPU 1 thread "
+            f"{one['iterations_cpu_s']:.2f} s / CPU {numba.config.NUMBA_NUM_THREADS} threads "
+            f"{two['iterations_cpu_s']:.2f} s = {eff:.2f}"
+        )
 
     load_after = os.getloadavg()
     print(

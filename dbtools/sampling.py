@@ -605,6 +605,8 @@ class SamplingResult:
     timings_s: dict = field(default_factory=dict)
     pair_stats: dict = field(default_factory=dict)
     distances_measured: int = 0
+    #: CPU seconds of this process (all threads) per stage, the keys of ``timings_s``
+    cpu_s: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
         """JSON-ready summary (for manifests and reports)."""
@@ -707,12 +709,12 @@ def low_dispersion_sample(
             float(epsilon),
             max_samples,
         )
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     if n == 1:
         i, j, stats = 0, 0, {}
     else:
         i, j, _, stats = farthest_pair(X, group, exact=(farthest == "exact"))
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.process_time()
     # distances do not depend on the order of the parameters; putting the most
     # variable first lets the half-way check of _dist_below stop early
     Xg = X.reshape(n, -1, group)
@@ -724,7 +726,7 @@ def low_dispersion_sample(
     k = n if max_samples is None else min(n, int(max_samples))
     loop = _fps_loop_par if X.size >= _PARALLEL_MIN_WORK else _fps_loop_serial
     order, ins, disp, stop, meas = loop(X, XT, QT, q_scale, group, i, j, k, float(epsilon), _BLOCK)
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.process_time()
     reason = {0: "max_samples", 1: "epsilon", 2: "exhausted"}[int(stop)]
     if reason == "max_samples" and k == n:
         reason = "exhausted"
@@ -740,6 +742,7 @@ def low_dispersion_sample(
         {"farthest_pair": t1 - t0, "iterations": t2 - t1, "total": t2 - t0},
         stats,
         int(meas),
+        {"farthest_pair": c1 - c0, "iterations": c2 - c1, "total": c2 - c0},
     )
 
 
