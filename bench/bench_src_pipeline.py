@@ -1,8 +1,10 @@
 """Whole Xu et al. pipeline per depth+color frame pair, one core, with each stage's share.
 
-Stages: preprocessing (depth conversion, 4x4 median), detection/tracking
-(chamfer on detection frames, Kalman prediction and seed search otherwise),
-segmentation (region growing, wrist cut, mask to full resolution and color),
+Stages: preprocessing (depth conversion; the 4x4 median over the valid readings is
+computed lazily where it is read, so its cost falls in the stage that reads it; on
+detection frames chamfer matching filters the whole image, counted here), detection/
+tracking (handloc / chamfer on detection frames, Kalman prediction and seed search
+otherwise), segmentation (region growing, wrist cut, mask to full resolution and color),
 features (contour Fourier; dense SIFT; BoF histogram + joint vector), SRC (l1
 code + class residuals).  Times are the thread's CPU time (one thread: OpenCV,
 BLAS and numba pinned), so a loaded machine does not inflate them; the wall
