@@ -20,7 +20,9 @@ Beside the wall time, for the machine this runs on (2 cores shared with other wo
   the busiest worker's share per map, ``worker_process_cpu_s`` all CPU of the worker
   processes (tasks + Dask's event loop, nanny, pickling);
 - ``cpu_speedup``: serial CPU / (client CPU + critical task CPU), the speed-up the run would
-  have had with a free core per process; ``amdahl_bound``: the most the serial sections allow;
+  have had with a free core per process; ``amdahl_bound``: the most the serial sections allow
+  (this run's client CPU taken as the serial section, the rest of the serial run's CPU split
+  evenly over the workers);
 - ``load_1min`` and ``machine_idle_cores``: the load average and the idle cores (/proc/stat)
   during each run, and ``cores_used``: the CPU all processes of the run got per second of
   wall time, i.e. how much CPU the machine allowed.  (Linux groups a session's processes
@@ -191,8 +193,10 @@ def main() -> int:
             r["amdahl_bound"] = 1.0
             continue
         r["cpu_speedup"] = base["client_cpu_s"] / (r["client_cpu_s"] + r["critical_cpu_s"])
-        serial_part = max(base["client_cpu_s"] - r["task_cpu_s"], 0.0)
-        r["amdahl_bound"] = base["client_cpu_s"] / (serial_part + r["task_cpu_s"] / r["workers"])
+        # the client's CPU in this run is the serial section; the rest of the serial run's
+        # CPU, split evenly over the workers, is the best the parallel part can do
+        rest = max(base["client_cpu_s"] - r["client_cpu_s"], 0.0)
+        r["amdahl_bound"] = base["client_cpu_s"] / (r["client_cpu_s"] + rest / r["workers"])
     out = {
         "quick": args.quick,
         "frames_per_letter": per_label,

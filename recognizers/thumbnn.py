@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from dbtools.silhouette import SegmentationError, inscribed_circle, nearest_silhouette
-from recognizers.base import FrameError, Prediction, Recognizer, register_method
+from recognizers.base import FrameError, Prediction, Recognizer, register_method, release_frames
 
 
 def thumbnail(
@@ -59,12 +59,11 @@ class ThumbnailNN(Recognizer):
 
     def fit(self, db) -> "ThumbnailNN":
         feats, keep = [], []
-        for i, s in enumerate(db):
-            try:
-                feats.append(self._feature(s))
+        # one thumbnail per frame, on the executor's workers when there are some
+        for i, f in enumerate(self.map_frames(_feature_or_none, list(db))):
+            if f is not None:
+                feats.append(f)
                 keep.append(i)
-            except FrameError:
-                continue
         if not feats:
             raise ValueError("thumb-nn: no usable training frame in the database")
         self._x = np.stack(feats)
@@ -90,6 +89,16 @@ class ThumbnailNN(Recognizer):
 
     def params(self) -> dict:
         return {"size": self.size, "depth_range_m": self.depth_range_m, "window": self.window}
+
+
+def _feature_or_none(rec: ThumbnailNN, sample) -> np.ndarray | None:
+    """The thumbnail of one training frame, or None for a frame without one (runs in workers)."""
+    try:
+        return rec._feature(sample)
+    except FrameError:
+        return None
+    finally:
+        release_frames(sample)
 
 
 register_method("thumb-nn", ThumbnailNN)
