@@ -12,14 +12,19 @@ from __future__ import annotations
 import numpy as np
 
 from .events import Gesture, NoGestureError, describe_window, detect_gesture
-from .openness import camera_openness, normalise
+from .openness import camera_channels, normalise
 from .streams import CameraStream, SyncParams
 
 __all__ = ["CameraSignal", "find_gesture_pair", "gesture_levels"]
 
 
 class CameraSignal:
-    """Raw camera openness (N,), computed frame by frame only where sync looks (NaN elsewhere)."""
+    """Raw camera openness (N,), computed frame by frame only where sync looks (NaN elsewhere).
+
+    ``raw`` is the hull deficit (the channel the gestures are found in); ``hull`` the second
+    timing channel, the hull area x depth^2 (``sync.openness.camera_channels``), computed in
+    the same pass from depth frames or taken from ``cam.hull_area`` (all NaN when neither).
+    """
 
     def __init__(self, cam: CameraStream) -> None:
         self.cam = cam
@@ -27,6 +32,11 @@ class CameraSignal:
         self.raw = (
             np.asarray(cam.openness, np.float64).copy()
             if cam.openness is not None
+            else np.full(n, np.nan)
+        )
+        self.hull = (
+            np.asarray(cam.hull_area, np.float64).copy()
+            if cam.hull_area is not None
             else np.full(n, np.nan)
         )
         self.done = np.ones(n, bool) if cam.openness is not None else np.zeros(n, bool)
@@ -37,9 +47,10 @@ class CameraSignal:
         todo = np.flatnonzero(sel & ~self.done)
         if len(todo):
             d = self.cam.depth
-            self.raw[todo] = (
-                camera_openness(d, todo) if callable(d) else camera_openness([d[i] for i in todo])
-            )
+            ch = np.array(
+                [camera_channels(d(int(i)) if callable(d) else d[i]) for i in todo], np.float64
+            ).reshape(-1, 2)
+            self.raw[todo], self.hull[todo] = ch[:, 0], ch[:, 1]
             self.done[todo] = True
         return sel
 
@@ -141,9 +152,12 @@ def find_gesture_pair(
     return g, c
 
 
-def gesture_levels(sig: CameraSignal, c: Gesture) -> tuple[float, float]:
-    """(fist, open) raw camera openness of a camera gesture: medians over its holds."""
-    r, t = sig.raw, sig.cam.t_ns
+def gesture_levels(
+    sig: CameraSignal, c: Gesture, signal: np.ndarray | None = None
+) -> tuple[float, float]:
+    """(fist, open) raw camera openness of a camera gesture: medians over its holds
+    (of ``signal``, a channel of ``sig`` such as ``sig.hull``; default ``sig.raw``)."""
+    r, t = (sig.raw if signal is None else signal), sig.cam.t_ns
 
     def med(a: float, b: float) -> float:
         return float(np.nanmedian(r[(t >= a) & (t <= b)]))

@@ -13,6 +13,15 @@ convex, spread fingers leave large gaps between them), plus its area beyond
 the palm's inscribed circle, for diagnostics.  The camera scale depends on
 the camera and the hand, so it is normalised by the levels of the gesture
 that was found (``normalise``).
+
+A second camera channel times the same transitions again: the area of the
+silhouette's convex hull, times the hand's depth squared (proportional to the
+hull's area in the hand's plane, so a hand that moves nearer does not open).
+The hull is set by the silhouette's extreme points only (fingertips, knuckles,
+forearm), while the deficit divides two areas and so carries every edge
+pixel's depth noise and dropout; the two respond differently to sensor noise
+and to small movements off the fist-open path, so their timing errors are
+partly independent (``camera_channels``).
 """
 
 from __future__ import annotations
@@ -25,9 +34,20 @@ import numpy as np
 from dbtools.fk import forward_kinematics
 from dbtools.handmodel import N_ANGLES, N_POSE, N_WRIST, TIP_POINTS
 from dbtools.refposes import reference_angles
-from dbtools.silhouette import SegmentationError, inscribed_circle, nearest_silhouette
+from dbtools.silhouette import (
+    SegmentationError,
+    depth_to_metres,
+    inscribed_circle,
+    nearest_silhouette,
+)
 
-__all__ = ["glove_openness", "camera_features", "camera_openness", "normalise"]
+__all__ = [
+    "glove_openness",
+    "camera_features",
+    "camera_channels",
+    "camera_openness",
+    "normalise",
+]
 
 
 def _extension(angles: np.ndarray) -> np.ndarray:
@@ -64,25 +84,54 @@ def glove_openness(angles: np.ndarray) -> np.ndarray:
     return (_extension(a) - _FIST_EXT) / (_OPEN_EXT - _FIST_EXT)
 
 
+def _silhouette_hull(depth: np.ndarray, tau_m: float):
+    """(mask, outer contour, hull area px) of the nearest silhouette, or None (no hand in view)."""
+    try:
+        mask = nearest_silhouette(depth, tau_m)
+    except SegmentationError:
+        return None
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    c = max(contours, key=cv2.contourArea)
+    return mask, c, float(cv2.contourArea(cv2.convexHull(c)))
+
+
+def _deficit(c: np.ndarray, hull: float) -> float:
+    return 1.0 - min(cv2.contourArea(c) / hull, 1.0) if hull > 0 else float("nan")
+
+
 def camera_features(depth: np.ndarray, tau_m: float = 0.25) -> tuple[float, float, float]:
     """(hull deficit, area beyond the palm circle / r^2, area in px) of one depth frame.
 
     ``depth`` (H, W) uint16 mm or float metres, 0 = no reading.  NaNs when no
     silhouette can be cut (no hand in view).
     """
-    try:
-        mask = nearest_silhouette(depth, tau_m)
-    except SegmentationError:
+    sil = _silhouette_hull(depth, tau_m)
+    if sil is None:
         return float("nan"), float("nan"), float("nan")
-    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    c = max(contours, key=cv2.contourArea)
+    mask, c, hull = sil
     area = float(np.count_nonzero(mask))
-    hull = float(cv2.contourArea(cv2.convexHull(c)))
-    deficit = 1.0 - min(cv2.contourArea(c) / hull, 1.0) if hull > 0 else float("nan")
+    deficit = _deficit(c, hull)
     cx, cy, r = inscribed_circle(mask)
     yy, xx = np.nonzero(mask)
     beyond = float(np.count_nonzero(np.hypot(xx - cx, yy - cy) > 1.6 * r)) / max(r * r, 1.0)
     return deficit, beyond, area
+
+
+def camera_channels(depth: np.ndarray, tau_m: float = 0.25) -> tuple[float, float]:
+    """(hull deficit, hull area x depth^2) of one depth frame: the two camera timing channels.
+
+    The second is the convex hull's area in pixels times the square of the silhouette's
+    median depth (m): proportional to the hull's metric area (the focal length squared is a
+    constant of the camera).  NaNs when no silhouette can be cut.
+    """
+    sil = _silhouette_hull(depth, tau_m)
+    if sil is None:
+        return float("nan"), float("nan")
+    mask, c, hull = sil
+    z = depth_to_metres(depth)[mask > 0]
+    z = z[z > 0]
+    zm = float(np.median(z)) if len(z) else float("nan")
+    return _deficit(c, hull), hull * zm * zm
 
 
 def camera_openness(

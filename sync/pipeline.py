@@ -167,20 +167,26 @@ def _find_gestures(
 
 
 def _camera_scale(
-    sig: CameraSignal, gestures: dict[str, dict[str, Gesture]], whole_session: bool
+    sig: CameraSignal,
+    gestures: dict[str, dict[str, Gesture]],
+    whole_session: bool,
+    signal: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Camera openness (N,) on the gestures' 0 (fist) .. 1 (open) scale, NaN where unknown."""
+    """Camera openness (N,) on the gestures' 0 (fist) .. 1 (open) scale, NaN where unknown
+    (``signal``: the channel of ``sig`` to scale, default the hull deficit ``sig.raw``)."""
     n = len(sig.raw)
     if not gestures:
         return np.full(n, np.nan)
     if whole_session:
         sig.ensure(-np.inf, np.inf)
-    levels = [gesture_levels(sig, pair["camera"]) for pair in gestures.values()]
-    fist = float(np.nanmean([lv[0] for lv in levels]))
-    opn = float(np.nanmean([lv[1] for lv in levels]))
+    raw = sig.raw if signal is None else signal
+    levels = [gesture_levels(sig, pair["camera"], raw) for pair in gestures.values()]
+    with np.errstate(all="ignore"):
+        fist = float(np.nanmean([lv[0] for lv in levels]))
+        opn = float(np.nanmean([lv[1] for lv in levels]))
     if not (np.isfinite(fist) and np.isfinite(opn) and opn != fist):
         return np.full(n, np.nan)
-    return normalise(sig.raw, fist, opn)
+    return normalise(raw, fist, opn)
 
 
 def _coarse_offset(c: Gesture, g: Gesture) -> float:
@@ -364,6 +370,74 @@ def _refine(
     return fit.clock, src, fit, fit.cov
 
 
+def _second_channel(
+    t_c: np.ndarray,
+    t_g: np.ndarray,
+    go: np.ndarray,
+    sig: CameraSignal,
+    gestures: dict[str, dict[str, Gesture]],
+    prior: DriftPrior | None,
+    p: SyncParams,
+    max_gap: float,
+    fit1: SessionFit,
+    src1: str,
+) -> tuple[ClockModel, str, SessionFit, np.ndarray] | None:
+    """The gestures and the whole-session refinement again on the hull-area channel
+    (``sig.hull``), averaged with the hull-deficit fit ``fit1`` (None: no usable second channel).
+
+    The two channels see the same transitions through different silhouette measures, so their
+    timing errors are partly independent and their mean is the better clock.  Their errors are
+    correlated by an unknown amount (the glove's own noise is common to both), so the mean's
+    covariance is taken as the mean of the two covariances, which bounds it for any correlation.
+    """
+    from dbtools.errors import DataError
+
+    if not np.isfinite(sig.hull).any():
+        return None
+    hull_open = _camera_scale(sig, gestures, True, sig.hull)
+    if not np.isfinite(hull_open).any():
+        return None
+    scratch: list[str] = []  # the first channel has already said what there is to say
+    try:
+        coarse = _fit_gestures(
+            t_c, hull_open, t_g, go, sig, gestures, prior, p, max_gap, None, scratch
+        )
+    except DataError:
+        return None
+    if not coarse.peaks:
+        return None
+    _clock, _src, fit2, _cov = _refine(
+        t_c, hull_open, t_g, go, gestures, coarse, prior, p, max_gap, scratch
+    )
+    if fit2 is None:
+        return None
+    ref = fit1.clock.ref_ns
+    x = (ref - fit2.clock.ref_ns) * 1e-6
+    jac = np.array([[1.0, x], [0.0, 1.0]])  # fit2's (offset, drift) moved to fit1's reference
+    cov2 = jac @ fit2.cov @ jac.T
+    clock = ClockModel(
+        0.5 * (fit1.clock.offset_ns + fit2.clock.offset_at(ref)),
+        0.5 * (fit1.clock.drift_ppm + fit2.clock.drift_ppm),
+        ref,
+    )
+    cov = 0.5 * (fit1.cov + cov2)
+    for e in fit2.events:
+        e.channel = "hull_area"
+    fit = SessionFit(
+        clock,
+        cov,
+        fit1.events + fit2.events,
+        max(fit1.sigma_ns, fit2.sigma_ns),
+        fit1.prior,
+        fit1.notes + fit2.notes,
+    )
+    src = (
+        f"{src1}; averaged with the hull-area channel "
+        f"({fit2.n_inliers} of {len(fit2.events)} transitions)"
+    )
+    return clock, src, fit, cov
+
+
 def _free_drift(fit: SessionFit) -> tuple[float, float] | None:
     """(drift ppm, se) of the inlier events alone, without the prior (None if under 3 inliers)."""
     from .refine import _weighted_line
@@ -504,6 +578,12 @@ def sync_streams(
         clock, drift_source, fit, cov = _refine(
             t_c, cam_open, t_g, go, gestures, coarse, prior, p, max_gap, warnings
         )
+        if fit is not None:
+            both = _second_channel(
+                t_c, t_g, go, sig, gestures, prior, p, max_gap, fit, drift_source
+            )
+            if both is not None:
+                clock, drift_source, fit, cov = both
     edges, residual_ms = _edge_consistency(
         t_c, cam_open, t_g, go, sig, gestures, coarse.peaks, clock, max_gap
     )

@@ -90,6 +90,7 @@ class TimingEvent:
     change: float  # glove openness change across the window
     level: float = 0.0  # RMS of camera openness minus h(glove openness) at the best shift
     inlier: bool = True
+    channel: str = "hull_deficit"  # the camera signal it was timed in
 
 
 @dataclass

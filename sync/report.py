@@ -76,6 +76,7 @@ def session_refinement(result: SyncResult) -> dict | None:
                 "r": e.r,
                 "openness_change": e.change,
                 "inlier": e.inlier,
+                "channel": e.channel,
             }
             for e, r in zip(f.events, res, strict=True)
         ],

@@ -1,8 +1,8 @@
 """``handdb sync SESSION``: read a session folder, sync it, write aligned.parquet, sync.json, sync.png.
 
 A thin layer over ``sync.pipeline``: the camera's frame times come from the
-frame_info records, the raw camera openness is computed in one streaming pass
-over the depth frames (all of them for the whole-session refinement, else only
+frame_info records, the raw camera openness (both timing channels, ``sync.openness.camera_channels``) is
+computed in one streaming pass over the depth frames (all of them for the whole-session refinement, else only
 those inside the gesture search windows); glove samples
 come from ``/glove/joints`` (publish time = the driver's mapped sampling
 instant, log time = host receive time, which gives the clock-mapping drift);
@@ -24,7 +24,7 @@ from dbtools.errors import DataError
 from dbtools.handmodel import ANGLE_DOF
 
 from .align import aligned_table
-from .openness import camera_features
+from .openness import camera_channels
 from .pipeline import SyncResult, sync_streams
 from .report import plot_sync, sync_summary, write_sync_json
 from .streams import CameraStream, GloveStream, SyncParams
@@ -118,13 +118,14 @@ def load_session_streams(
             spans.append((t1 - params.end_window_s * 1e9 - mo, t1 + mo))
     pos = {int(ts): i for i, ts in enumerate(t)}
     raw = np.full(len(t), np.nan)
+    hull = np.full(len(t), np.nan)
     for fr in reader.frames(color=False, depth=True):
         i = pos.get(int(fr.host_ns))
         if i is None or fr.depth is None or not any(a <= fr.host_ns <= b for a, b in spans):
             continue
-        raw[i] = camera_features(fr.depth)[0]
+        raw[i], hull[i] = camera_channels(fr.depth)
     labels = _prompt_labels(reader.events(), t)
-    cam = CameraStream(t, seq, openness=raw, labels=labels)
+    cam = CameraStream(t, seq, openness=raw, labels=labels, hull_area=hull)
     return cam, _glove(reader), reader
 
 

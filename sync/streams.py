@@ -24,14 +24,17 @@ __all__ = ["CameraStream", "GloveStream", "SyncParams"]
 class CameraStream:
     """Camera frames: ``t_ns`` (N,) capture times on the host clock, ``seq`` (N,) sequence numbers,
     and either ``depth`` (a sequence of (H, W) uint16 mm frames, or a callable ``depth(i)``) or a
-    precomputed raw ``openness`` (N,) (convex-hull deficit; NaN = no silhouette).  ``labels`` (N,)
-    are the protocol steps if known (supervisor prompts), else None."""
+    precomputed raw ``openness`` (N,) (convex-hull deficit; NaN = no silhouette), with optionally
+    the precomputed second channel ``hull_area`` (N,) (hull area x depth^2,
+    ``sync.openness.camera_channels``).  ``labels`` (N,) are the protocol steps if known
+    (supervisor prompts), else None."""
 
     t_ns: np.ndarray
     seq: np.ndarray
     depth: Sequence[np.ndarray] | Callable[[int], np.ndarray] | None = None
     openness: np.ndarray | None = None
     labels: np.ndarray | None = None
+    hull_area: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.t_ns = np.asarray(self.t_ns, dtype=np.int64)
@@ -42,6 +45,8 @@ class CameraStream:
             raise ValueError("camera stream needs depth frames or a precomputed openness")
         if self.openness is not None and len(self.openness) != len(self.t_ns):
             raise ValueError("camera openness must have one value per frame")
+        if self.hull_area is not None and len(self.hull_area) != len(self.t_ns):
+            raise ValueError("camera hull_area must have one value per frame")
 
 
 @dataclass
