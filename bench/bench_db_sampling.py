@@ -34,7 +34,13 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
+# numba's OpenMP threads spin while they wait for the next iteration's work; on a shared machine
+# a spinning thread takes the core from the thread it waits for (measured: 300k uniform poses ->
+# 500 samples, 2 threads, load 19: 18.0 s wall / 5.8 s CPU spinning, 9.4 s / 2.8 s passive).
+# Set before numba starts its threads; an explicit setting in the environment wins.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
@@ -202,7 +208,10 @@ def main() -> int:
     args = ap.parse_args()
     import numba
 
-    print(f"low-dispersion sampling benchmark ({numba.config.NUMBA_NUM_THREADS} numba threads)")
+    print(
+        f"low-dispersion sampling benchmark ({numba.config.NUMBA_NUM_THREADS} numba threads, "
+        f"OMP_WAIT_POLICY={os.environ.get('OMP_WAIT_POLICY')})"
+    )
     warm = np.random.default_rng(0).normal(size=(30000, 21))
     low_dispersion_sample(warm, max_samples=50)  # parallel kernel
     low_dispersion_sample(warm[:100], max_samples=50)  # serial kernel
@@ -277,6 +286,7 @@ def main() -> int:
             "cases": [{k: v for k, v in r.items() if k != "order"} for r in results],
             "libras_lambda_sizes": libras,
             "threads": numba.config.NUMBA_NUM_THREADS,
+            "omp_wait_policy": os.environ.get("OMP_WAIT_POLICY"),
             "load_average_before": load_before,
             "load_average_after": load_after,
         },

@@ -30,17 +30,22 @@ Farthest-point iterations
     (triangle inequality) and is skipped without touching its rows.  The
     other blocks, a row i whose nearest member c has d(c, s) >= 2 d(i, c) cannot
     come closer either and is left out (a test each block drops while it does
-    not pay).  If many rows remain, one vectorised pass over the block computes
+    not pay, retrying it after ever longer waits).  If many rows remain, one vectorised pass over the block computes
     a lower bound of each row's distance from a 16-bit copy of the features
     (transposed, rows innermost): |x - y| >= |qx - qy| / scale - 1 / scale per
     coordinate.  Only rows whose bound is below their current distance get the
-    exact float64 distance.  When nothing prunes (uniform random poses) the
+    exact float64 distance; the bound is compared in integers with a per-row limit
+    kept in step with the row's distance, and a block where no row comes closer
+    keeps its farthest row without a scan.  When nothing prunes (uniform random poses) the
     iterations are limited by memory bandwidth, and the 16-bit pass reads a
     quarter of the float64 bytes.  Few rows are measured row by row, abandoning
     a sum that exceeds the row's distance half-way.  The loop is exact (bounds
     get slack against floating rounding; the result equals a brute-force
     farthest-point pass), deterministic (fixed blocks and chunks, ties to the
-    smallest index) and parallel (numba ``prange``) for large inputs.
+    smallest index) and parallel (numba ``prange``) for large inputs.  Each
+    iteration ends with the threads waiting for each other; on a shared machine
+    set ``OMP_WAIT_POLICY=PASSIVE`` so that a waiting thread does not spin on the
+    core the thread it waits for needs (halved wall and CPU time at load 19).
 """
 
 from __future__ import annotations
