@@ -26,7 +26,7 @@ from sync.refine import (
 )
 from sync.report import mapping_uncertainty, plot_sync, sync_summary, write_sync_json
 from sync.simulate import SimGlove, motion_angles
-from sync.streams import SyncParams
+from sync.streams import CameraStream, SyncParams
 
 
 @pytest.fixture(scope="module")
@@ -224,3 +224,49 @@ def test_sync_json_and_png_report_uncertainty_and_residual(cycling, tmp_path):
     # no covariance, no uncertainty (and no crash)
     r.mapping_cov = None
     assert mapping_uncertainty(r) is None and r.uncertainty_ns(cam.t_ns) is None
+
+
+# --- two camera channels -----------------------------------------------------------------
+
+
+def test_hull_area_channel_does_not_change_with_distance():
+    from sync.openness import camera_channels
+
+    def square(side_px: int, z_mm: int) -> np.ndarray:
+        d = np.zeros((120, 160), np.uint16)
+        d[30 : 30 + side_px, 40 : 40 + side_px] = z_mm
+        return d
+
+    near_def, near = camera_channels(square(40, 500))
+    far_def, far = camera_channels(square(20, 1000))  # the same square twice as far
+    assert near == pytest.approx(far, rel=0.12)  # without the depth^2 factor: 4x apart
+    assert near_def == pytest.approx(0.0, abs=0.02) and far_def == pytest.approx(0.0, abs=0.02)
+    el = square(40, 500)
+    el[30:55, 52:68] = 0  # a notch from the top: concave (a deficit), the same convex hull
+    el_def, el_hull = camera_channels(el)
+    assert el_def > 0.2 and el_hull == pytest.approx(near, rel=0.05)
+    assert all(np.isnan(camera_channels(np.zeros((40, 40), np.uint16))))
+
+
+def test_two_channels_are_averaged(cycling):
+    """The hull-area channel seeing the hand 4 ms late pulls the clock half-way (2 ms)."""
+    glove_cfg = SimGlove(offset_ms=40.0, drift_ppm=50.0)
+    cam_a, glove, truth = synthetic_streams(cycling, glove_cfg, seed=5)
+    cam_b, _, _ = synthetic_streams(cycling, glove_cfg, seed=5, delay_windows=((0, 100, 4.0),))
+    one = sync_streams(cam_a, glove)
+    late = sync_streams(CameraStream(cam_b.t_ns, cam_b.seq, openness=cam_b.openness), glove)
+    both_cam = CameraStream(
+        cam_a.t_ns, cam_a.seq, openness=cam_a.openness, hull_area=1e3 * cam_b.openness + 5.0
+    )
+    both = sync_streams(both_cam, glove)
+    ref = both.clock.ref_ns
+    o1, o2, ob = (r.clock.offset_at(ref) / 1e6 for r in (one, late, both))
+    assert o2 - o1 == pytest.approx(4.0, abs=0.5)  # the late channel alone shows the delay
+    assert ob == pytest.approx(0.5 * (o1 + o2), abs=0.3)
+    assert {e.channel for e in both.session_fit.events} == {"hull_deficit", "hull_area"}
+    assert {e.channel for e in one.session_fit.events} == {"hull_deficit"}
+    assert "hull-area" in both.drift_source and "hull-area" not in one.drift_source
+    # the stated covariance is the mean of the two channels' own
+    assert both.mapping_cov[0, 0] == pytest.approx(
+        0.5 * (one.mapping_cov[0, 0] + late.mapping_cov[0, 0]), rel=0.3
+    )
