@@ -69,12 +69,11 @@ def test_demo_runs_the_whole_flow_and_recovers_the_injected_latency(tmp_path):
     for name in ("train", "test"):
         sync = json.loads((out / "sessions" / name / "sync.json").read_text())
         latency = {"train": 120.0, "test": 80.0}[name]  # injected by the demo's rig files
-        # within 2 ms, or within three of sync's own stated sigmas at the reference time when the
-        # rig's stereo depth and mismatched hand make the gestures disagree; and that sigma stays
-        # small (a broken alignment is off by tens of ms)
+        # within 2 ms (a broken alignment is off by tens of ms), and sync's own stated sigma at
+        # the reference time stays small
         sigma = sync["mapping_uncertainty"]["var_offset_ms2"] ** 0.5
         err = abs(sync["offset_ms"] + latency)
-        assert sigma < 5.0 and err < max(2.0, 3.0 * sigma), (name, sync["offset_ms"], sigma)
+        assert sigma < 5.0 and err < 2.0, (name, sync["offset_ms"], sigma)
     assert (out / "sessions" / "test" / "annotations.parquet").is_file()
     cls = json.loads((out / "bench_classify" / "results.json").read_text())
     for m in ("sig", "src", "thumb-nn"):
