@@ -13,8 +13,12 @@ raw depth), one after the other on one core.  The writer is measured pinned to o
 on two cores (the caller encodes JPEG while two threads compress successive chunks), and
 printed as writer / floor.  On two cores the floor is also measured with its two encoders in
 two threads (frame k's JPEG beside frame k's ZSTD): the most two threads can give with this
-split of the work.  Each figure carries the 1-minute load average it ran under.  Writes JSON
-to bench/results/capture_writer.json.
+split of the work.  Each figure carries the 1-minute load average it ran under, and beside
+the wall figure the writer's speed by CPU time: its threads' CPU per frame (main thread: JPEG
+and messages; compressing threads; writing thread), the run's speed had each thread a free
+core (the busiest thread or the total CPU over the cores allowed, whichever is longer), and
+that against the floor's CPU.  On a shared machine the wall figures follow the load; the CPU
+figures do not.  Writes JSON to bench/results/capture_writer.json.
 """
 
 from __future__ import annotations
@@ -71,11 +75,19 @@ def make_frames(n: int = 30) -> list[CameraFrame]:
     return out
 
 
+def _thread_cpu() -> dict[int, float]:
+    """CPU seconds of every live thread of this process (by native id)."""
+    import psutil
+
+    return {t.id: t.user_time + t.system_time for t in psutil.Process().threads()}
+
+
 def run_writer(
     frames, n_frames: int, path: Path, compression: str, fmt: str, sample_every: int = 0
 ):
     fps = 30.0
     rss = []
+    th0 = _thread_cpu()
     c0, w0 = time.process_time(), time.perf_counter()
     with McapDeviceWriter(
         path, "camera", {"bench": {"n": str(n_frames)}}, compression=compression
@@ -97,10 +109,20 @@ def run_writer(
             _write_frame(w, fr, fmt, 90)
             if sample_every and k % sample_every == 0:
                 rss.append((k, rss_mb()))
+        w.flush()
+        th1 = _thread_cpu()  # before close ends the compressing threads
         stats = dict(w.stats)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     rec_s = n_frames / fps
+    per_thread = sorted((v - th0.get(k, 0.0) for k, v in th1.items()), reverse=True)
+    cores = len(os.sched_getaffinity(0))
+    # with a free core per thread (up to the cores allowed): the busiest thread or the total
+    # CPU spread over the cores, whichever is longer
+    free = max(per_thread[0] if per_thread else cpu, cpu / cores)
     return {
+        "busiest_thread_cpu_s": per_thread[0] if per_thread else cpu,
+        "thread_cpu_s": [t for t in per_thread if t > 0.005],
+        "x_realtime_cpu_bound": rec_s / free,
         "frames": n_frames,
         "recorded_s": rec_s,
         "wall_s": wall,
@@ -174,9 +196,13 @@ def encode_floor_2threads(frames, n_frames: int, zstd_level: int = 1) -> dict:
     }
 
 
+#: the cores this process may use at start (``_pin`` narrows the affinity, so it cannot be
+#: read again later: a second ``_pin`` would only see the narrowed set)
+_ALL_CORES = sorted(os.sched_getaffinity(0))
+
+
 def _pin(cores: int) -> set[int]:
-    allowed = sorted(os.sched_getaffinity(0))
-    use = set(allowed[:cores])
+    use = set(_ALL_CORES[:cores])
     os.sched_setaffinity(0, use)
     return use
 
@@ -219,6 +245,17 @@ def main() -> int:
                 f"{r['ratio_to_floor']:.2f}; {r['cpu_s_per_recorded_s']:.3f} CPU s per recorded s "
                 f"(floor {fl['cpu_s_per_recorded_s']:.3f}), {r['mb_per_recorded_s']:.1f} MB/s on "
                 f"disk, max data at risk {r['max_at_risk_s'] * 1e3:.0f} ms; load {r['load_1min']:.1f}"
+            )
+            r["ratio_to_floor_cpu_bound"] = r["x_realtime_cpu_bound"] / (
+                fl["frames"] / 30.0 / fl["cpu_s"]
+            )
+            print(
+                f"  by CPU time (each thread on a free core): writer {r['x_realtime_cpu_bound']:5.1f}x "
+                f"real time, floor {fl['frames'] / 30.0 / fl['cpu_s']:5.1f}x -> "
+                f"{r['ratio_to_floor_cpu_bound']:.2f}; busiest thread "
+                f"{1e3 * r['busiest_thread_cpu_s'] / r['frames']:.2f} ms per frame, threads "
+                + ", ".join(f"{1e3 * t / r['frames']:.2f}" for t in r["thread_cpu_s"])
+                + " ms"
             )
             if cores > 1:
                 fl2 = res["floor_2threads"]
