@@ -6,6 +6,9 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+# numba's OpenMP threads wait passively (spinning costs 2-25x on shared cores); see handdb/__init__.py
+OMP_WAIT_POLICY ?= PASSIVE
+export OMP_WAIT_POLICY
 
 .PHONY: demo test bench sysdeps venv clean lint mutation
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+import handdb  # noqa: F401  (sets OMP_WAIT_POLICY before numba starts its threads)
 from dbtools.datapaths import shared_data_dir
 
 
