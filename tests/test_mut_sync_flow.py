@@ -492,6 +492,8 @@ def test_sync_summary_content(synced, tmp_path):
         name: int(np.count_nonzero(flags & bit)) for bit, name in FLAG_NAMES.items()
     }
     assert d["flag_counts"]["init_motion"] > 0
+    assert d["session_refinement"] == session_refinement(r)
+    assert d["mapping_uncertainty"] == mapping_uncertainty(r)
     assert "frames" not in sync_summary(r, SyncParams())
     # sync.json: written whole, no temporary left behind
     p = write_sync_json(tmp_path / "sync.json", d)
@@ -607,6 +609,8 @@ def test_write_truth_report(tmp_path):
     ][list(rep["angle_deg_per_dof_worst"])[0]] == pytest.approx(20.0 / 12)
     assert len(rep["angle_deg_per_dof_worst"]) == 5 and len(rep["worst_frames"]) == 5
     w = rep["worst_frames"][0]
+    assert set(w) == {"frame_index", "frame_seq", "label", "fingertip_mm", "joint_mm", "angle_deg"}
+    assert w["joint_mm"] > 0 and w["joint_mm"] < w["fingertip_mm"]
     assert w["frame_index"] == 4 and w["frame_seq"] == 11 and w["label"] == "a"
     assert w["angle_deg"] == pytest.approx(20.0 / 21) and w["fingertip_mm"] > 0
     assert "definition" in rep and rep["frames_in_table"] == 12
