@@ -49,8 +49,9 @@ def register(sub) -> None:
         type=float,
         default=4.0,
         metavar="DEG",
-        help="with --refine: the glove's angle error after calibration (CyberGlove: a few "
-        "degrees), the Gaussian prior of the refined angles around the glove's (0: bound / 2)",
+        help="the glove's angle error after calibration (CyberGlove: a few degrees): with "
+        "--refine the Gaussian prior of the refined angles around the glove's (0: bound / 2), "
+        "with --calibrate-angles that of the calibration frames' angles",
     )
     p.add_argument("--refine-bound-deg", type=float, default=15.0, metavar="DEG")
     p.add_argument(
@@ -69,6 +70,13 @@ def register(sub) -> None:
         default="auto",
         help="estimate the subject's digit lengths, radii and palm width from the open-hand "
         "frames (glove flexions all small) and fit with that hand (auto), or keep the model",
+    )
+    p.add_argument(
+        "--calibrate-angles",
+        action="store_true",
+        help="the hand calibration refines each open-hand frame's joint angles too, with the "
+        "glove reading as the prior at --glove-sigma-deg (a glove error then bends a finger "
+        "instead of resizing it)",
     )
     p.add_argument(
         "--surface-weight",
@@ -174,7 +182,16 @@ def run(args) -> int:
     intr = first.intrinsics
     calibration = None
     if args.calibrate == "auto":
-        calibration = _calibrate(reader, aligned, angles, flags, intr, model, args.limit)
+        calibration = _calibrate(
+            reader,
+            aligned,
+            angles,
+            flags,
+            intr,
+            model,
+            args.limit,
+            args.glove_sigma_deg if args.calibrate_angles else 0.0,
+        )
         if calibration is not None:
             model = calibration.model
             f = calibration.factors
@@ -270,7 +287,7 @@ def angles_for_rows(rows, by_seq, angles):
     return out
 
 
-def _calibrate(reader, aligned, angles, flags, intr, model, limit):
+def _calibrate(reader, aligned, angles, flags, intr, model, limit, glove_sigma_deg=0.0):
     """The subject's hand from the session's open-hand frames, or None when there are none."""
     import numpy as np
 
@@ -288,7 +305,7 @@ def _calibrate(reader, aligned, angles, flags, intr, model, limit):
             samples.append((int(fr.seq), np.asarray(fr.depth), angles[want[int(fr.seq)]]))
     if not samples:
         return None
-    cal = calibrate_from_depth(intr, samples, model)
+    cal = calibrate_from_depth(intr, samples, model, glove_sigma_deg=glove_sigma_deg)
     return cal if cal.frames else None
 
 
