@@ -27,9 +27,9 @@ Layout and conventions are OpenCV's (row bin, column bin, orientation; angle mea
 counter-clockwise with y up), so the descriptors agree with ``cv2.SIFT.compute`` on the
 same keypoints (upright, ``size`` px) to a correlation of ~0.999 and are nearest
 neighbours of their OpenCV counterparts, with the same entries at 0
-(``tests/test_src_dsift.py``).  What differs: OpenCV rotates the window by 1 degree for
-a keypoint without an angle (``angle = -1``) and blurs an upsampled copy; neither is
-part of the descriptor's design.
+(``tests/test_src_dsift.py``).  OpenCV describes a keypoint without an angle
+(``angle = -1``) turned by 1 degree; the orientation part of that turn is kept
+(``OPENCV_UPRIGHT_DEG``), the spatial part (under 2 % of a bin at the window's rim) is not.
 """
 
 from __future__ import annotations
@@ -44,13 +44,17 @@ __all__ = ["dense_sift", "BLUR_SIGMA", "N_ORI"]
 #: camera blur
 BLUR_SIGMA = float(np.sqrt(1.6**2 - 0.5**2))
 N_ORI = 8
+#: OpenCV describes a keypoint without an angle (``angle = -1``) at 360 - (-1) = 361 degrees,
+#: i.e. with orientations measured from 1 degree; the spatial part of that turn (under 2 % of a
+#: bin at the window's rim) is left out, the orientation part kept so the bins match
+OPENCV_UPRIGHT_DEG = 1.0
 N_BINS = 4  # spatial bins per side
 MAG_CLIP = 0.2  # SIFT_DESCR_MAG_THR
 INT_SCALE = 512.0  # SIFT_INT_DESCR_FCTR
 
 
 @nb.njit(cache=True)
-def _orientation_planes(img, out):
+def _orientation_planes(img, out, ori_offset):
     """Gradient magnitude of every pixel split between its two nearest of 8 orientation planes."""
     h, w = img.shape
     two_pi = 2.0 * np.pi
@@ -61,7 +65,7 @@ def _orientation_planes(img, out):
             m = np.sqrt(dx * dx + dy * dy)
             if m == 0.0:
                 continue
-            a = np.arctan2(dy, dx)
+            a = np.arctan2(dy, dx) - ori_offset
             if a < 0.0:
                 a += two_pi
             ob = a * (N_ORI / two_pi)
@@ -108,7 +112,7 @@ def dense_sift(gray: np.ndarray, ys: np.ndarray, xs: np.ndarray, size: float = 1
     h, w = g.shape
     img = cv2.GaussianBlur(g.astype(np.float32), (0, 0), BLUR_SIGMA)
     planes = np.zeros((N_ORI, h, w), np.float32)
-    _orientation_planes(img, planes)
+    _orientation_planes(img, planes, np.deg2rad(OPENCV_UPRIGHT_DEG))
     bin_px = 3.0 * float(size) / 2.0  # SIFT_DESCR_SCL_FCTR * scale, scale = size / 2
     uy, iy = np.unique(ys, return_inverse=True)
     ux, ix = np.unique(xs, return_inverse=True)
