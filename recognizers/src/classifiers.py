@@ -44,20 +44,27 @@ class SRCClassifier:
         self.ksvd_iter = int(ksvd_iter)
         self.seed = int(seed)
 
-    def fit(self, X: np.ndarray, y: np.ndarray) -> "SRCClassifier":
+    def fit(self, X: np.ndarray, y: np.ndarray, map_fn=None) -> "SRCClassifier":
+        """``map_fn(fn, items)`` (``Recognizer.map_frames``) may run the per-class K-SVD
+        dictionaries on an executor's workers; by default they are learnt here."""
         X = np.asarray(X, dtype=np.float64)
         y = np.asarray(y)
         self.n_classes = int(y.max()) + 1
         cols, idx = [], []
         self.ksvd_errors: dict[int, list[float]] = {}
-        for c in range(self.n_classes):
-            Xi = X[y == c].T  # (m, n_i)
+        per_class = {c: X[y == c].T for c in range(self.n_classes)}  # (m, n_i)
+        jobs = [
+            (c, (Xi, self.ksvd_atoms, self.ksvd_nonzero, self.ksvd_iter, self.seed + c))
+            for c, Xi in per_class.items()
+            if self.ksvd_atoms and Xi.shape[1] > self.ksvd_atoms
+        ]
+        run = map_fn or (lambda fn, items: [fn(None, it) for it in items])
+        learnt = dict(zip([c for c, _ in jobs], run(_ksvd_job, [j for _, j in jobs]), strict=True))
+        for c, Xi in per_class.items():
             if Xi.shape[1] == 0:
                 continue
-            if self.ksvd_atoms and Xi.shape[1] > self.ksvd_atoms:
-                D, _, err = ksvd(
-                    Xi, self.ksvd_atoms, self.ksvd_nonzero, self.ksvd_iter, self.seed + c
-                )
+            if c in learnt:
+                D, err = learnt[c]
                 self.ksvd_errors[c] = err
             else:
                 D = Xi / np.maximum(np.linalg.norm(Xi, axis=0), 1e-12)
@@ -75,6 +82,13 @@ class SRCClassifier:
     def predict_one(self, h: np.ndarray) -> tuple[int, np.ndarray]:
         r = self.residuals(h)
         return int(np.argmin(r)), r
+
+
+def _ksvd_job(_shared, job: tuple) -> tuple[np.ndarray, list[float]]:
+    """One class's K-SVD dictionary and errors (runs in executor workers)."""
+    Xi, atoms, nonzero, iters, seed = job
+    D, _, err = ksvd(Xi, atoms, nonzero, iters, seed)
+    return D, err
 
 
 class NearestNeighbour:

@@ -256,7 +256,11 @@ class XuRecognizer(Recognizer):
             )
         X = np.stack([self.vector(r) for r in raws])
         y = np.array([cls[c] for c in labels])
-        self.model = self._make_classifier().fit(X, y)
+        clf = self._make_classifier()
+        if isinstance(clf, SRCClassifier):  # per-class K-SVD on the executor's workers, if any
+            self.model = clf.fit(X, y, self.map_frames)
+        else:
+            self.model = clf.fit(X, y)
         self.n_train = len(raws)
         return self
 
