@@ -146,6 +146,8 @@ def test_cli(dbs, capsys):
             str(test.root),
             "--method",
             "sig",
+            "--method",
+            "thumb-nn",
             "--task",
             "classify",
             "--out",
@@ -153,6 +155,8 @@ def test_cli(dbs, capsys):
         ]
     )
     assert rc == 0 and (out / "results.json").is_file()
+    ran = set(json.loads((out / "results.json").read_text())) - {"_run"}
+    assert ran == {"sig", "thumb-nn"}  # a repeated --method adds to the list
     assert (
         main(
             [

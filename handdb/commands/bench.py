@@ -22,7 +22,9 @@ def register(sub) -> None:
     p.add_argument(
         "--method",
         metavar="NAME[:KEY=VALUE...],...",
-        help="method name(s), comma separated (see --list-methods; required); options "
+        action="append",
+        help="method name(s), comma separated or the option repeated (see --list-methods; "
+        "required); options "
         "follow a name after ':', e.g. src:segment=nearest:lam=0.005 (results.json records them)",
     )
     p.add_argument("--task", choices=("classify", "regress"), help="(required)")
@@ -88,7 +90,7 @@ def _check_options(args: argparse.Namespace, names: list[str]) -> None:
     from dbtools import validate as V
 
     if not names:
-        raise UserError(f"--method: no method named in {args.method!r}")
+        raise UserError(f"--method: no method named in {','.join(args.method)!r}")
     V.number("--limit", args.limit, lo=1, integer=True, optional=True)
     V.number("--workers", args.workers, lo=1, hi=1024, integer=True, optional=True)
     V.number("--holdout", args.holdout, lo=0, hi=1, lo_open=True, hi_open=True, optional=True)
@@ -167,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
     missing = [f"--{k}" for k in need if not getattr(args, k)]
     if missing:
         raise UserError(f"missing {', '.join(missing)} (see handdb bench --help)")
-    names = [m.strip() for m in args.method.split(",") if m.strip()]
+    names = [m.strip() for spec in args.method for m in spec.split(",") if m.strip()]
     _check_options(args, names)
     _check_method_specs(names, known)
     if cv_column:
