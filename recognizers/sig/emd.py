@@ -732,31 +732,9 @@ def _nearest(q, data, offsets, cand, k, prune, delta, alpha, alpha_abd, alpha_z,
     ws = _workspace(K)
     terms = np.zeros(4)
     if prune:
-        w_s = 0.0
-        for i in range(m):
-            w_s += q[i, W]
-        col_best = np.empty(n_max)
-        col_hit = np.empty(n_max, np.bool_)
-        bound = np.empty(n_cand)
+        bound = _lower_bounds(q, data, offsets, cand, delta, alpha, alpha_abd, alpha_z, z_scale)
         for t in range(n_cand):
-            e = cand[t]
-            t0 = offsets[e]
-            lb = _lower_bound(
-                q,
-                m,
-                w_s,
-                data,
-                t0,
-                offsets[e + 1] - t0,
-                delta,
-                alpha,
-                alpha_abd,
-                alpha_z,
-                z_scale,
-                col_best,
-                col_hit,
-            )
-            bound[t] = lb - _LB_SLACK * (1.0 + abs(lb))
+            bound[t] -= _LB_SLACK * (1.0 + abs(bound[t]))
         order = np.argsort(bound)
     else:
         bound = np.full(n_cand, -np.inf)
