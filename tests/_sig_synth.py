@@ -49,3 +49,17 @@ def synth_hand(
         _bar(img, centre, f + rotation, finger_len * r, 0.42 * r, fd)
     cv2.circle(img, (int(round(centre[0])), int(round(centre[1]))), int(round(r)), depth, -1)
     return img
+
+
+def random_signature(rng, k, lo=0.2, hi=0.8):
+    """A random SIG signature of k segments whose supports start in [lo, hi) turns (columns as
+    ``recognizers.sig.signature.SIG_COLUMNS``)."""
+    a = np.sort(rng.uniform(lo, hi, k))
+    e = rng.uniform(0.01, 0.12, k)
+    S = np.zeros((k, 7))
+    S[:, 0], S[:, 1], S[:, 2] = a, (a + e) % 1.0, (a + e / 2) % 1.0
+    S[:, 3] = 1 + rng.uniform(0, 2, k)
+    S[:, 4] = rng.uniform(0, 1.5, k)
+    S[:, 5] = rng.uniform(0.01, 0.3, k)
+    S[:, 6] = rng.uniform(-40, 10, k)
+    return S

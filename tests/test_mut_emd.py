@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_sig_emd import _lp, _rsig
+from _sig_synth import random_signature
+from test_sig_emd import _lp
 
 from recognizers.sig.emd import (
     EmdParams,
@@ -30,7 +31,7 @@ def _pack(sigs):
 
 def _db(seed=1, n=12):
     rng = np.random.default_rng(seed)
-    sigs = [_rsig(rng, int(rng.integers(1, 5))) for _ in range(n)]
+    sigs = [random_signature(rng, int(rng.integers(1, 5))) for _ in range(n)]
     sigs[3] = np.zeros((0, 7))  # an empty entry
     return sigs
 
@@ -48,7 +49,7 @@ def test_params_to_dict_and_defaults():
 
 def test_sig_terms_every_parameter_counts():
     rng = np.random.default_rng(2)
-    S, T = _rsig(rng, 3), _rsig(rng, 4)
+    S, T = random_signature(rng, 3), random_signature(rng, 4)
     base = sig_terms(S, T, P)
     assert set(base) == {"emdx", "c", "d", "work", "flow"}
     assert base["d"] == pytest.approx((1 - 0.3) * base["emdx"] + 0.3 * base["c"])
@@ -80,7 +81,7 @@ def test_batch_lower_bounds_and_nearest_match_pairwise():
     sigs = _db()
     data, offsets = _pack(sigs)
     rng = np.random.default_rng(5)
-    q = _rsig(rng, 3)
+    q = random_signature(rng, 3)
     cand = np.array([0, 2, 3, 5, 7, 8, 11], np.int64)
     pair = np.array([sig_distance(q, sigs[e], P) for e in cand])
     bd = batch_distances(q, data, offsets, cand, P)
@@ -147,7 +148,7 @@ def test_transport_checks_and_allowed_arcs():
 
 def test_shape_errors_name_the_shape():
     rng = np.random.default_rng(4)
-    S = _rsig(rng, 2)
+    S = random_signature(rng, 2)
     with pytest.raises(ValueError, match=r"a signature is a \(k, 7\) array, got shape \(2, 6\)"):
         sig_distance(S[:, :6], S)
     with pytest.raises(ValueError, match=r"got shape \(7,\)"):
@@ -164,9 +165,9 @@ def test_shape_errors_name_the_shape():
 def test_nearest_prunes_by_default():
     """Entries far from the query are never solved: their lower bound exceeds the k-th best."""
     rng = np.random.default_rng(8)
-    q = _rsig(rng, 3, 0.2, 0.4)
+    q = random_signature(rng, 3, 0.2, 0.4)
     near = [q + rng.normal(0, 0.002, q.shape) for _ in range(3)]
-    far = [_rsig(rng, 3, 0.6, 0.9) for _ in range(9)]
+    far = [random_signature(rng, 3, 0.6, 0.9) for _ in range(9)]
     for s in near:
         s[:, 5] = np.abs(s[:, 5])
     sigs = near + far

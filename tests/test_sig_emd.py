@@ -4,21 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _sig_synth import random_signature
 from scipy.optimize import linprog
 
 from recognizers.sig.emd import EmdParams, angular_distance, batch_distances, sig_terms, transport
-
-
-def _rsig(rng, k, lo=0.2, hi=0.8):
-    a = np.sort(rng.uniform(lo, hi, k))
-    e = rng.uniform(0.01, 0.12, k)
-    S = np.zeros((k, 7))
-    S[:, 0], S[:, 1], S[:, 2] = a, (a + e) % 1.0, (a + e / 2) % 1.0
-    S[:, 3] = 1 + rng.uniform(0, 2, k)
-    S[:, 4] = rng.uniform(0, 1.5, k)
-    S[:, 5] = rng.uniform(0.01, 0.3, k)
-    S[:, 6] = rng.uniform(-40, 10, k)
-    return S
 
 
 def _lp(cost, a, b):
@@ -39,8 +28,8 @@ def test_emd_variant_equals_linprog(lo, hi):
     p = EmdParams()
     n_checked = 0
     for _ in range(150):
-        S = _rsig(rng, int(rng.integers(1, 6)), lo, hi)
-        T = _rsig(rng, int(rng.integers(1, 6)), lo, hi)
+        S = random_signature(rng, int(rng.integers(1, 6)), lo, hi)
+        T = random_signature(rng, int(rng.integers(1, 6)), lo, hi)
         m, n = len(S), len(T)
         ws, wt = S[:, 5].sum(), T[:, 5].sum()
         # the balanced problem of eqs. 5-6 built independently: extras at index 0, all arcs open
@@ -83,7 +72,10 @@ def test_generic_transport_equals_linprog():
 def test_self_distance_zero_and_symmetry():
     rng = np.random.default_rng(11)
     for _ in range(30):
-        S, T = _rsig(rng, int(rng.integers(1, 7))), _rsig(rng, int(rng.integers(1, 7)))
+        S, T = (
+            random_signature(rng, int(rng.integers(1, 7))),
+            random_signature(rng, int(rng.integers(1, 7))),
+        )
         for p in (EmdParams(), EmdParams(alpha_abd=0.0), EmdParams(alpha_z=1.0)):
             assert abs(sig_terms(S, S, p)["d"]) < 1e-12
             assert abs(sig_terms(S, T, p)["d"] - sig_terms(T, S, p)["d"]) < 1e-9
@@ -118,10 +110,10 @@ def test_abduction_term_separates_persistence():
 
 def test_batch_equals_pairwise():
     rng = np.random.default_rng(5)
-    sigs = [_rsig(rng, int(rng.integers(0, 6))) for _ in range(25)]
+    sigs = [random_signature(rng, int(rng.integers(0, 6))) for _ in range(25)]
     off = np.concatenate([[0], np.cumsum([len(s) for s in sigs])]).astype(np.int64)
     data = np.concatenate(sigs)
-    q = _rsig(rng, 3)
+    q = random_signature(rng, 3)
     got = batch_distances(q, data, off, np.arange(25))
     want = [sig_terms(q, s)["d"] for s in sigs]
     assert np.allclose(got, want, atol=1e-12)

@@ -8,21 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _sig_synth import random_signature
 
 from recognizers.sig.emd import EmdParams, batch_distances, lower_bounds, nearest, sig_terms
 from recognizers.sig.index import IndexParams, SignatureIndex
-
-
-def _rsig(rng, k, lo=0.2, hi=0.8):
-    a = np.sort(rng.uniform(lo, hi, k))
-    e = rng.uniform(0.01, 0.12, k)
-    S = np.zeros((k, 7))
-    S[:, 0], S[:, 1], S[:, 2] = a, (a + e) % 1.0, (a + e / 2) % 1.0
-    S[:, 3] = 1 + rng.uniform(0, 2, k)
-    S[:, 4] = rng.uniform(0, 1.5, k)
-    S[:, 5] = rng.uniform(0.01, 0.3, k)
-    S[:, 6] = rng.uniform(-40, 10, k)
-    return S
 
 
 def _near(rng, S, jitter):
@@ -51,8 +40,8 @@ PARAMS = [
 @pytest.mark.parametrize("lo, hi", [(0.2, 0.8), (0.4, 0.5)])  # spread / crowded segments
 def test_bound_never_exceeds_the_distance_and_is_not_trivial(p, lo, hi):
     rng = np.random.default_rng(17)
-    q = _rsig(rng, 4, lo, hi)
-    sigs = [_rsig(rng, int(rng.integers(0, 7)), lo, hi) for _ in range(300)]
+    q = random_signature(rng, 4, lo, hi)
+    sigs = [random_signature(rng, int(rng.integers(0, 7)), lo, hi) for _ in range(300)]
     sigs += [_near(rng, q, 0.01) for _ in range(100)]
     data, off = _packed(sigs)
     cand = np.arange(len(sigs))
@@ -87,8 +76,8 @@ def test_bound_of_a_single_pair_by_hand():
 def test_pruned_nearest_equals_solving_all_with_ties(p):
     rng = np.random.default_rng(23)
     for trial in range(20):
-        q = _rsig(rng, int(rng.integers(1, 6)))
-        sigs = [_rsig(rng, int(rng.integers(0, 7))) for _ in range(150)]
+        q = random_signature(rng, int(rng.integers(1, 6)))
+        sigs = [random_signature(rng, int(rng.integers(0, 7))) for _ in range(150)]
         sigs += [_near(rng, q, 0.005) for _ in range(30)]
         sigs += [sigs[-1].copy() for _ in range(4)]  # exact ties at the top
         order = rng.permutation(len(sigs))
@@ -108,7 +97,7 @@ def test_pruned_nearest_equals_solving_all_with_ties(p):
 
 def test_nearest_edge_cases():
     rng = np.random.default_rng(2)
-    sigs = [_rsig(rng, 3) for _ in range(4)] + [np.zeros((0, 7))]
+    sigs = [random_signature(rng, 3) for _ in range(4)] + [np.zeros((0, 7))]
     data, off = _packed(sigs)
     cand = np.arange(5)
     e, d, n = nearest(sigs[0], data, off, cand, 10)
@@ -121,7 +110,7 @@ def test_nearest_edge_cases():
 
 def test_index_query_prune_switch_keeps_the_answer():
     rng = np.random.default_rng(9)
-    sigs = [_rsig(rng, int(rng.integers(1, 6))) for _ in range(400)]
+    sigs = [random_signature(rng, int(rng.integers(1, 6))) for _ in range(400)]
     on = SignatureIndex(sigs, IndexParams(speedups=False))
     off = SignatureIndex(sigs, IndexParams(speedups=False, prune=False))
     solved = 0
