@@ -137,6 +137,19 @@ def run_writer(
     }
 
 
+def _floor_rates(n_frames: int, wall: float, cpu: float, n_bytes: int) -> dict:
+    """A floor run's figures: n_frames at 30 fps encoded in ``wall``/``cpu`` s into n_bytes."""
+    rec_s = n_frames / 30.0
+    return {
+        "frames": n_frames,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "x_realtime": rec_s / wall,
+        "cpu_s_per_recorded_s": cpu / rec_s,
+        "mb_per_recorded_s": n_bytes / 1e6 / rec_s,
+    }
+
+
 def encode_floor(frames, n_frames: int, zstd_level: int = 1) -> dict:
     """The unavoidable work: JPEG q90 of every colour frame + ZSTD of its raw depth, one thread."""
     import cv2
@@ -149,16 +162,7 @@ def encode_floor(frames, n_frames: int, zstd_level: int = 1) -> dict:
         src = frames[k % len(frames)]
         ok, jpg = cv2.imencode(".jpg", src.color, [cv2.IMWRITE_JPEG_QUALITY, 90])
         out_bytes += len(jpg) + len(z.compress(src.depth.tobytes()))
-    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-    rec_s = n_frames / 30.0
-    return {
-        "frames": n_frames,
-        "wall_s": wall,
-        "cpu_s": cpu,
-        "x_realtime": rec_s / wall,
-        "cpu_s_per_recorded_s": cpu / rec_s,
-        "mb_per_recorded_s": out_bytes / 1e6 / rec_s,
-    }
+    return _floor_rates(n_frames, time.perf_counter() - w0, time.process_time() - c0, out_bytes)
 
 
 def encode_floor_2threads(frames, n_frames: int, zstd_level: int = 1) -> dict:
@@ -184,16 +188,7 @@ def encode_floor_2threads(frames, n_frames: int, zstd_level: int = 1) -> dict:
         )
         sizes[0] += len(jpg)
     th.join()
-    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-    rec_s = n_frames / 30.0
-    return {
-        "frames": n_frames,
-        "wall_s": wall,
-        "cpu_s": cpu,
-        "x_realtime": rec_s / wall,
-        "cpu_s_per_recorded_s": cpu / rec_s,
-        "mb_per_recorded_s": sum(sizes) / 1e6 / rec_s,
-    }
+    return _floor_rates(n_frames, time.perf_counter() - w0, time.process_time() - c0, sum(sizes))
 
 
 #: the cores this process may use at start (``_pin`` narrows the affinity, so it cannot be
