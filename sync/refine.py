@@ -270,18 +270,6 @@ def _weighted_line(
     return cov @ (a.T @ b), cov
 
 
-def _theil_sen(x: np.ndarray, y: np.ndarray) -> np.ndarray | None:
-    """(intercept, slope) of the Theil-Sen line: the median slope over all pairs of distinct x,
-    then the median intercept (breakdown point about 29 %); None when all x are equal."""
-    i, j = np.triu_indices(len(x), 1)
-    dx = x[j] - x[i]
-    ok = dx != 0
-    if not ok.any():
-        return None
-    slope = float(np.median((y[j] - y[i])[ok] / dx[ok]))
-    return np.array([float(np.median(y - slope * x)), slope])
-
-
 def robust_clock_fit(
     events: list[TimingEvent],
     ref_ns: float,
@@ -303,22 +291,15 @@ def robust_clock_fit(
     floor = params.floor_ms * 1e6
     sigma = floor
     # outliers are judged against the events' own line when they determine one (a wrong prior
-    # must not turn good events into outliers); the prior joins in the final fit.  The first
-    # line they are judged against is the Theil-Sen line, which a minority of outliers cannot
-    # move (a least-squares start through all events is dragged by them, and then rejects good
-    # events or none)
+    # must not turn good events into outliers); the prior joins in the final fit
     loop_prior = None if len(t) >= 4 else prior
-    start = _theil_sen(x, y) if loop_prior is None else None
-    for it in range(10):
+    for _ in range(10):
         if keep.sum() < (3 if loop_prior is None else 2):
             return None
-        if it == 0 and start is not None:
-            sol = start
-        else:
-            try:
-                sol, _cov = _weighted_line(x[keep], y[keep], sigma, loop_prior)
-            except np.linalg.LinAlgError:
-                return None
+        try:
+            sol, _cov = _weighted_line(x[keep], y[keep], sigma, loop_prior)
+        except np.linalg.LinAlgError:
+            return None
         res = y - (sol[0] + sol[1] * x)
         mad = float(np.median(np.abs(res[keep] - np.median(res[keep]))))
         sigma = max(1.4826 * mad, floor)

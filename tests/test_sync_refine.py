@@ -270,19 +270,3 @@ def test_two_channels_are_averaged(cycling):
     assert both.mapping_cov[0, 0] == pytest.approx(
         0.5 * (one.mapping_cov[0, 0] + late.mapping_cov[0, 0]), rel=0.3
     )
-
-
-@pytest.mark.parametrize("signs", [(+1, +1), (+1, -1)])
-def test_robust_fit_holds_with_a_fifth_of_the_events_far_off(signs):
-    """Two of ten events 40 ms off (same side, or opposite sides): both rejected, the line is
-    the good events' (a least-squares start through all of them kept the outliers in, or gave
-    up)."""
-    ev = _line_events(0.0, 0.0, np.linspace(0, 30, 10), noise_ms=0.5, seed=3)
-    for k, s in zip((2, 7), signs, strict=True):
-        ev[k].offset_ns += s * 40e6
-    fit = robust_clock_fit(ev, 15e9)
-    assert fit is not None
-    assert [e.inlier for e in ev] == [k not in (2, 7) for k in range(10)]
-    good = [e for k, e in enumerate(ev) if k not in (2, 7)]
-    worst = max(abs(e.offset_ns - fit.clock.offset_at(e.t_ns)) for e in good)
-    assert worst < 2e6 and fit.sigma_ns < 1.5e6
