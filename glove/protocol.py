@@ -223,7 +223,6 @@ class StreamParser:
         self._buf = bytearray()
         self._synced = False
         self._skipped = 0
-        self._skip_ns = 0
         self.bytes_in = 0
 
     @property
@@ -249,8 +248,6 @@ class StreamParser:
             if r is None:  # need more bytes
                 break
             if r > 0:  # skip r bytes
-                if not self._skipped:
-                    self._skip_ns = host_ns
                 self._skipped += r
                 del self._buf[:r]
                 self._synced = False
