@@ -576,6 +576,11 @@ def _batch(q, data, offsets, cand, delta, alpha, alpha_abd, alpha_z, z_scale):
     return out
 
 
+def _cost_args(p: EmdParams) -> tuple[float, float, float, float, float]:
+    """The cost parameters in the order the packed-database kernels take them."""
+    return p.delta, p.alpha, p.alpha_abd, p.alpha_z, p.z_scale
+
+
 def batch_distances(
     q: np.ndarray,
     data: np.ndarray,
@@ -601,11 +606,7 @@ def batch_distances(
         data,
         offsets,
         np.ascontiguousarray(cand, np.int64),
-        p.delta,
-        p.alpha,
-        p.alpha_abd,
-        p.alpha_z,
-        p.z_scale,
+        *_cost_args(p),
     )
 
 
@@ -780,11 +781,7 @@ def lower_bounds(
         data,
         offsets,
         np.ascontiguousarray(cand, np.int64),
-        p.delta,
-        p.alpha,
-        p.alpha_abd,
-        p.alpha_z,
-        p.z_scale,
+        *_cost_args(p),
     )
 
 
@@ -813,10 +810,6 @@ def nearest(
         np.ascontiguousarray(cand, np.int64),
         int(k),
         bool(prune),
-        p.delta,
-        p.alpha,
-        p.alpha_abd,
-        p.alpha_z,
-        p.z_scale,
+        *_cost_args(p),
     )
     return e, d, int(solved)
