@@ -26,6 +26,18 @@ import numpy as np
 __all__ = ["hand_roi", "raster_depth", "shade_raster"]
 
 
+@nb.njit(cache=True, inline="always")
+def _tri_normal(verts, a, b, c):
+    """(b - a) x (c - a) of triangle (a, b, c): its outward normal, unnormalised."""
+    e1x = verts[b, 0] - verts[a, 0]
+    e1y = verts[b, 1] - verts[a, 1]
+    e1z = verts[b, 2] - verts[a, 2]
+    e2x = verts[c, 0] - verts[a, 0]
+    e2y = verts[c, 1] - verts[a, 1]
+    e2z = verts[c, 2] - verts[a, 2]
+    return e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+
+
 @nb.njit(cache=True)
 def hand_roi(verts, fx, fy, cx, cy, width, height, near):
     """Bounding box ``(u0, v0, u1, v1)`` (u1, v1 exclusive) of the projected vertices in front
@@ -97,17 +109,8 @@ def raster_depth(verts, tris, fx, fy, cx, cy, u0, v0, zbuf, tri_id, near, cull):
             continue
         if cull:
             # outward normal (b - a) x (c - a) against the line of sight to a
-            e1x = verts[b, 0] - verts[a, 0]
-            e1y = verts[b, 1] - verts[a, 1]
-            e1z = verts[b, 2] - verts[a, 2]
-            e2x = verts[c, 0] - verts[a, 0]
-            e2y = verts[c, 1] - verts[a, 1]
-            e2z = verts[c, 2] - verts[a, 2]
-            facing = (
-                (e1y * e2z - e1z * e2y) * verts[a, 0]
-                + (e1z * e2x - e1x * e2z) * verts[a, 1]
-                + (e1x * e2y - e1y * e2x) * verts[a, 2]
-            )
+            nx, ny, nz = _tri_normal(verts, a, b, c)
+            facing = nx * verts[a, 0] + ny * verts[a, 1] + nz * verts[a, 2]
             if facing >= 0.0:
                 continue
         ax, ay, bx, by, cx_, cy_ = us[a], vs[a], us[b], vs[b], us[c], vs[c]
@@ -168,15 +171,7 @@ def shade_raster(
                 continue
             if not done[t]:
                 a, b, c = tris[t, 0], tris[t, 1], tris[t, 2]
-                e1x = verts[b, 0] - verts[a, 0]
-                e1y = verts[b, 1] - verts[a, 1]
-                e1z = verts[b, 2] - verts[a, 2]
-                e2x = verts[c, 0] - verts[a, 0]
-                e2y = verts[c, 1] - verts[a, 1]
-                e2z = verts[c, 2] - verts[a, 2]
-                nx = e1y * e2z - e1z * e2y
-                ny = e1z * e2x - e1x * e2z
-                nz = e1x * e2y - e1y * e2x
+                nx, ny, nz = _tri_normal(verts, a, b, c)
                 s = np.sqrt(nx * nx + ny * ny + nz * nz)
                 if s > 0:
                     normals[t, 0], normals[t, 1], normals[t, 2] = nx / s, ny / s, nz / s
