@@ -111,6 +111,18 @@ def _median_generic(img, k, out):
                 out[r, c] = s[n // 2]
 
 
+def _depth_image(depth: np.ndarray, size: int, valid: bool = False) -> np.ndarray:
+    """``depth`` as a contiguous float32 (H, W) image, checked with the window ``size``;
+    ``valid``: non-finite values read as missing (0)."""
+    d = np.asarray(depth)
+    if d.ndim != 2:
+        raise ValueError(f"depth must be a 2-D image, got shape {d.shape}")
+    if int(size) < 1:
+        raise ValueError(f"median window must be >= 1, got {size}")
+    img = np.ascontiguousarray(d, dtype=np.float32)
+    return np.where(np.isfinite(img), img, np.float32(0)) if valid else img
+
+
 def median_filter(depth: np.ndarray, size: int = 4) -> np.ndarray:
     """Median filter with a ``size`` x ``size`` window (any size >= 1, even or odd).
 
@@ -125,12 +137,7 @@ def median_filter(depth: np.ndarray, size: int = 4) -> np.ndarray:
     -------
     (H, W) float32 filtered image, same unit as the input.
     """
-    d = np.asarray(depth)
-    if d.ndim != 2:
-        raise ValueError(f"depth must be a 2-D image, got shape {d.shape}")
-    if int(size) < 1:
-        raise ValueError(f"median window must be >= 1, got {size}")
-    img = np.ascontiguousarray(d, dtype=np.float32)
+    img = _depth_image(depth, size)
     out = np.empty_like(img)
     if img.size == 0:
         return out
@@ -211,13 +218,7 @@ class LazyMedian:
     """
 
     def __init__(self, depth: np.ndarray, size: int = 4) -> None:
-        d = np.asarray(depth)
-        if d.ndim != 2:
-            raise ValueError(f"depth must be a 2-D image, got shape {d.shape}")
-        if int(size) < 1:
-            raise ValueError(f"median window must be >= 1, got {size}")
-        img = np.ascontiguousarray(d, dtype=np.float32)
-        self.raw = np.where(np.isfinite(img), img, np.float32(0))
+        self.raw = _depth_image(depth, size, valid=True)
         self.size = int(size)
         self.values = np.full(self.raw.shape, -1.0, np.float32)
 
@@ -254,15 +255,8 @@ def median_filter_valid(depth: np.ndarray, size: int = 4) -> np.ndarray:
     readings in its window (same anchor and edge replication as ``median_filter``) when
     at least half of the window is valid, else 0.
     """
-    d = np.asarray(depth)
-    if d.ndim != 2:
-        raise ValueError(f"depth must be a 2-D image, got shape {d.shape}")
-    k = int(size)
-    if k < 1:
-        raise ValueError(f"median window must be >= 1, got {size}")
-    img = np.ascontiguousarray(d, dtype=np.float32)
-    img = np.where(np.isfinite(img), img, np.float32(0))
+    img = _depth_image(depth, size, valid=True)
     out = np.empty_like(img)
     if img.size:
-        _median_valid(img, k, out)
+        _median_valid(img, int(size), out)
     return out
