@@ -314,6 +314,20 @@ def _quantised_limit(near, n_groups, sqrt_g, q_margin, q_scale):
     return np.int32(t)
 
 
+@nb.njit(cache=True, inline="always")
+def _block_farthest(nearest, lo, m, b, block_best_dist, block_best_row):
+    """Store block b's farthest row (rows lo .. lo + m - 1, the first on ties) and its
+    distance to the sample set."""
+    row_best = -1
+    row_best_dist = -np.inf
+    for t in range(m):
+        if nearest[lo + t] > row_best_dist:
+            row_best_dist = nearest[lo + t]
+            row_best = lo + t
+    block_best_dist[b] = row_best_dist
+    block_best_row[b] = row_best
+
+
 def _fps_loop_py(X, XT, QT, q_scale, g, first, second, max_k, eps, block):
     """Farthest-point iterations; see the module docstring ("Farthest-point iterations").
 
@@ -423,8 +437,6 @@ def _fps_loop_py(X, XT, QT, q_scale, g, first, second, max_k, eps, block):
                 else:
                     member_wait[b] -= 1
                     member_test = member_wait[b] <= 0
-                row_best = -1
-                row_best_dist = -np.inf
                 if not member_test:
                     # every row: quantised lower bounds in one vectorised pass and an integer
                     # comparison with each row's limit (vectorised too); exact distances only
@@ -455,12 +467,7 @@ def _fps_loop_py(X, XT, QT, q_scale, g, first, second, max_k, eps, block):
                                 )
                                 changed = True
                     if changed:
-                        for t in range(m):
-                            if nearest[lo + t] > row_best_dist:
-                                row_best_dist = nearest[lo + t]
-                                row_best = lo + t
-                        block_best_dist[b] = row_best_dist
-                        block_best_row[b] = row_best
+                        _block_farthest(nearest, lo, m, b, block_best_dist, block_best_row)
                     if block_best_dist[b] > best_dist:
                         best_dist = block_best_dist[b]
                         best_row = block_best_row[b]
@@ -526,15 +533,10 @@ def _fps_loop_py(X, XT, QT, q_scale, g, first, second, max_k, eps, block):
                             qlimit[i] = _quantised_limit(
                                 nearest[i], n_groups, sqrt_g, q_margin, q_scale
                             )
-                for t in range(m):
-                    if nearest[lo + t] > row_best_dist:
-                        row_best_dist = nearest[lo + t]
-                        row_best = lo + t
-                block_best_dist[b] = row_best_dist
-                block_best_row[b] = row_best
-                if row_best_dist > best_dist:
-                    best_dist = row_best_dist
-                    best_row = row_best
+                _block_farthest(nearest, lo, m, b, block_best_dist, block_best_row)
+                if block_best_dist[b] > best_dist:
+                    best_dist = block_best_dist[b]
+                    best_row = block_best_row[b]
             chunk_best_row[c] = best_row
             chunk_best_dist[c] = best_dist
             measured[c] += n_measured
