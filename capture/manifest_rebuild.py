@@ -81,10 +81,11 @@ def rebuild_manifest(session: str | Path) -> dict:
                 elif ev.get("kind") == "prompt" and "t_start_s" in ev:
                     prompts.append(
                         {
-                            "t_s": ev["t_start_s"],
+                            "t_s": ev.get("t_shown_s", ev["t_start_s"]),
                             "t_end_s": ev.get("t_end_s", ev["t_start_s"]),
                             "label": ev.get("label", ""),
                             "text": ev.get("message", ""),
+                            "t_hold_s": ev["t_start_s"],
                         }
                     )
             sources.append(f.name)

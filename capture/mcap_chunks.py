@@ -7,7 +7,8 @@ summary offsets, footer), using the ``mcap`` package's own record classes.  Two 
 differ, and they are why this module exists:
 
 - building, compressing and writing are separate steps.  ``add_message`` only gathers the
-  message into the open chunk (a list of byte strings, no copy into a buffer);
+  message into the open chunk (a list of byte strings and buffer views, no copy into a
+  buffer: a payload's pieces are copied once, by the join that ``prepare`` compresses);
   ``take_chunk`` hands the finished chunk over, ``prepare`` compresses it (and takes its
   CRC) and ``write_item`` writes it.  ``prepare`` may run in several threads at once, on
   different chunks (ZSTD, LZ4 and CRC-32 release the GIL; each thread has its own
@@ -31,6 +32,7 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 from typing import BinaryIO
 
+import numpy as np
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -178,9 +180,20 @@ class ChunkedMcapFile:
         return cid
 
     def add_message(
-        self, channel_id: int, log_time: int, publish_time: int, sequence: int, data: bytes
+        self,
+        channel_id: int,
+        log_time: int,
+        publish_time: int,
+        sequence: int,
+        data: bytes | list | tuple,
     ) -> bool:
-        """Gather one message into the open chunk; True when the chunk is now full."""
+        """Gather one message into the open chunk; True when the chunk is now full.
+
+        ``data`` is the payload, or a list of its pieces in order (bytes-like objects of
+        one-byte items, e.g. ``memoryview(array).cast("B")``): the pieces are kept as they
+        are and copied only once, into the chunk that :meth:`prepare` compresses, so the
+        caller must not change them until the chunk is written.
+        """
         st = self.stats
         if st.message_count == 0 or log_time < st.message_start_time:
             st.message_start_time = log_time
@@ -195,17 +208,23 @@ class ChunkedMcapFile:
             ch.end_ns = log_time
         ch.index.setdefault(channel_id, []).append((log_time, ch.size))
         ch.n_messages += 1
-        self._append(
+        pieces = data if isinstance(data, (list, tuple)) else (data,)
+        n = 0
+        for b in pieces:
+            n += len(b)
+        parts = ch.parts
+        parts.append(
             _MESSAGE_HEADER.pack(
                 Opcode.MESSAGE,
-                _MESSAGE_FIELDS + len(data),
+                _MESSAGE_FIELDS + n,
                 channel_id,
                 sequence,
                 log_time,
                 publish_time,
             )
         )
-        self._append(data)
+        parts.extend(pieces)
+        ch.size += _MESSAGE_HEADER.size + n
         return ch.size > self.chunk_size
 
     def _append(self, b: bytes) -> None:
@@ -273,7 +292,7 @@ class ChunkedMcapFile:
         self._write(MCAP0_MAGIC)
         self._write(_record_bytes(Header(profile=profile, library=library)))
 
-    def _compress(self, raw: bytes) -> bytes:
+    def _compress(self, raw) -> bytes:
         if self.compression == "zstd":
             z = getattr(self._local, "zstd", None)
             if z is None:
@@ -287,8 +306,11 @@ class ChunkedMcapFile:
 
     def prepare(self, chunk: OpenChunk) -> PreparedChunk:
         """Compress a taken chunk (any thread; chunks may be prepared in parallel)."""
-        raw = b"".join(chunk.parts)
-        return PreparedChunk(chunk, len(raw), zlib.crc32(raw), self._compress(raw))
+        # one copy of the pieces into the chunk; NumPy copies without the GIL (bytes.join
+        # holds it), so the caller's thread keeps running meanwhile
+        raw = np.concatenate([np.frombuffer(b, np.uint8) for b in chunk.parts])
+        chunk.parts = []  # the pieces (and the caller's buffers they hold) are no longer needed
+        return PreparedChunk(chunk, raw.nbytes, zlib.crc32(raw), self._compress(raw))
 
     def write_item(self, item: OpenChunk | PreparedChunk | RawRecords) -> None:
         """Write one item taken from this file (compressing a chunk not yet prepared), in order."""

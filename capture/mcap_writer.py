@@ -17,7 +17,11 @@ any moment is bounded by ``flush_interval_s`` plus one background period
 (``flush_interval_s / 4``) plus the compression of the chunks ahead of it: about 0.26 s with
 the defaults, under the 0.5 s budget.  The measured worst case is kept in
 :attr:`McapDeviceWriter.stats` (``max_at_risk_s``: age of a chunk's first message when the
-chunk reached the OS).  ``fsync_interval_s`` additionally bounds what a power cut can lose.
+chunk reached the OS).  ``fsync_interval_s`` and ``fsync_bytes`` additionally bound what a
+power cut can lose: the file is fsynced once that much time has passed or that many bytes
+were written since the last fsync.  With the background thread, the fsync runs in a thread
+of its own while the writing goes on (it waits for the disk, not the CPU), so a slow disk
+does not stall the chunks behind it, and closing fsyncs only the last ``fsync_bytes``.
 
 Schema and channel records are written inside the chunk that holds a channel's first
 message, so a ``NonSeekingReader`` (``log_time_order=False``) reading a file that was never
@@ -59,6 +63,79 @@ _ANY_OBJECT_SCHEMA = json.dumps({"type": "object"}).encode()
 DEFAULT_ZSTD_LEVEL = 1
 
 
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while n > 0x7F:
+        out.append((n & 0x7F) | 0x80)
+        n >>= 7
+    out.append(n)
+    return bytes(out)
+
+
+#: (message type, field name) -> (field number, the field's key as a varint)
+_PAYLOAD_FIELDS: dict[tuple[type, str], tuple[int, bytes]] = {}
+
+
+def _read_varint(wire: bytes, pos: int) -> tuple[int, int]:
+    """The varint at ``wire[pos]`` and the offset just after it."""
+    value, shift = 0, 0
+    while True:
+        b = wire[pos]
+        pos += 1
+        value |= (b & 0x7F) << shift
+        shift += 7
+        if b < 0x80:
+            return value, pos
+
+
+def _fields_before(wire: bytes, number: int) -> int:
+    """Byte offset in a serialised message where its first field numbered above ``number`` starts.
+
+    Protobuf serialisers write known fields in field-number order, so the bytes field
+    ``number`` belongs at this offset.
+    """
+    pos, n = 0, len(wire)
+    while pos < n:
+        start = pos
+        key, pos = _read_varint(wire, pos)
+        if key >> 3 > number:
+            return start
+        kind = key & 7
+        if kind == 0:  # varint
+            while wire[pos] >= 0x80:
+                pos += 1
+            pos += 1
+        elif kind == 1:  # 64-bit
+            pos += 8
+        elif kind == 5:  # 32-bit
+            pos += 4
+        elif kind == 2:  # length-delimited
+            size, pos = _read_varint(wire, pos)
+            pos += size
+        else:
+            raise ValueError(f"unexpected protobuf wire type {kind} in a serialised message")
+    return n
+
+
+def _with_payload(message: Any, field_name: str, payload: Any) -> list:
+    """The pieces of ``message`` serialised with the bytes field ``field_name`` = ``payload``."""
+    cls = type(message)
+    spec = _PAYLOAD_FIELDS.get((cls, field_name))
+    if spec is None:
+        fd = cls.DESCRIPTOR.fields_by_name.get(field_name)
+        if fd is None or fd.type != fd.TYPE_BYTES or fd.is_repeated:
+            raise TypeError(f"{cls.DESCRIPTOR.full_name} has no single bytes field {field_name!r}")
+        spec = _PAYLOAD_FIELDS[(cls, field_name)] = (fd.number, _varint(fd.number << 3 | 2))
+    if getattr(message, field_name):
+        raise ValueError(f"{field_name!r} of the message must be empty when a payload is given")
+    view = payload if isinstance(payload, bytes) else memoryview(payload).cast("B")
+    wire = message.SerializeToString()
+    if not len(view):  # proto3 leaves an empty bytes field out
+        return [wire]
+    cut = _fields_before(wire, spec[0])
+    return [wire[:cut], spec[1], _varint(len(view)), view, wire[cut:]]
+
+
 class McapDeviceWriter:
     """Write one device's stream(s) to an MCAP file with at most ``flush_interval_s`` at risk.
 
@@ -78,6 +155,8 @@ class McapDeviceWriter:
         ``"zstd"`` (default), ``"lz4"`` or ``"none"``.
     fsync_interval_s
         ``os.fsync`` at most this often (None: never fsync during recording, only at close).
+    fsync_bytes
+        Also fsync once this many bytes were written since the last fsync (None: by time only).
     background_flush
         Compress and write finished chunks in a background thread, which also flushes a
         chunk that waits too long while the device is idle.  False: everything happens in
@@ -101,6 +180,7 @@ class McapDeviceWriter:
         chunk_size: int = 2 * 1024 * 1024,
         compression: str = "zstd",
         fsync_interval_s: float | None = 5.0,
+        fsync_bytes: int | None = 16 * 1024 * 1024,
         background_flush: bool = True,
         zstd_level: int = DEFAULT_ZSTD_LEVEL,
         max_pending_chunks: int = 2,
@@ -125,7 +205,11 @@ class McapDeviceWriter:
         self._channels: dict[str, tuple[int, str]] = {}  # topic -> (channel id, schema name)
         self._schemas: dict[tuple[str, str], int] = {}  # (encoding, name) -> schema id
         self._sequence: dict[str, int] = {}
+        self.fsync_bytes = None if fsync_bytes is None else int(fsync_bytes)
         self._last_fsync = time.monotonic()
+        self._fsynced_at = 0  # bytes written when the last fsync was asked for
+        self._fsync_due = threading.Event()
+        self._fsync_thread: threading.Thread | None = None
         self._closed = False
         self._error: OSError | None = None
         self.stats: dict[str, Any] = {
@@ -167,6 +251,11 @@ class McapDeviceWriter:
                 target=self._background, name=f"mcap-writer-{device_name}", daemon=True
             )
             self._thread.start()
+            if fsync_interval_s is not None or self.fsync_bytes is not None:
+                self._fsync_thread = threading.Thread(
+                    target=self._fsyncer, name=f"mcap-fsync-{device_name}", daemon=True
+                )
+                self._fsync_thread.start()
         for name, record in (metadata or {}).items():
             self.add_metadata(name, record)
         self.flush()
@@ -205,13 +294,27 @@ class McapDeviceWriter:
         log_time_ns: int,
         publish_time_ns: int,
         sequence: int | None = None,
+        *,
+        payload: Any = None,
+        payload_field: str = "data",
     ) -> None:
         """Write a protobuf message; its schema (full FileDescriptorSet) is registered on first use.
 
         ``sequence`` defaults to a per-topic counter starting at 1.
+
+        ``payload`` (any C-contiguous buffer: bytes, a NumPy array, a memoryview) is the value
+        of the bytes field ``payload_field``, which ``message`` must leave empty.  The message
+        is then written without copying the payload: the record holds the bytes
+        ``SerializeToString`` gives for the message with that field set, but the big buffer
+        is copied only once, into its chunk.  The writer keeps a reference to ``payload``
+        until the chunk is compressed, so the caller must not change it afterwards (pass a
+        fresh buffer per message, as ``cv2.imencode`` gives).
         """
         name = type(message).DESCRIPTOR.full_name
-        data = message.SerializeToString()
+        if payload is None:
+            data = message.SerializeToString()
+        else:
+            data = _with_payload(message, payload_field, payload)
         with self._lock:
             channel = self._channels.get(topic)
             if channel is None:
@@ -283,7 +386,11 @@ class McapDeviceWriter:
         if self._thread is not None:
             self._queue.join()
             self._stop.set()
+            self._queue.put((None, None))  # wakes the thread now, not at its next period
             self._thread.join(timeout=5.0)
+        if self._fsync_thread is not None:
+            self._fsync_due.set()  # wakes it to see the stop flag (an fsync under way ends first)
+            self._fsync_thread.join()
         if self._pool is not None:
             self._pool.shutdown(wait=True)
         with self._lock:
@@ -317,7 +424,7 @@ class McapDeviceWriter:
         return self._channels[topic]
 
     def _add(
-        self, topic: str, cid: int, data: bytes, log_ns: int, pub_ns: int, seq: int | None
+        self, topic: str, cid: int, data: bytes | list, log_ns: int, pub_ns: int, seq: int | None
     ) -> None:
         self._check_open()
         if seq is None:
@@ -330,7 +437,7 @@ class McapDeviceWriter:
         full = self._mcap.add_message(cid, int(log_ns), int(pub_ns), int(seq) & 0xFFFFFFFF, data)
         stats = self.stats
         stats["messages"] += 1
-        stats["bytes_in"] += len(data)
+        stats["bytes_in"] += len(data) if isinstance(data, bytes) else sum(map(len, data))
         stats["per_topic"][topic] += 1
         if full or now - chunk.since >= self.flush_interval_s:
             self._finish_chunk()
@@ -369,13 +476,32 @@ class McapDeviceWriter:
             if (
                 self.fsync_interval_s is not None
                 and now - self._last_fsync >= self.fsync_interval_s
+            ) or (
+                self.fsync_bytes is not None
+                and self._mcap.offset - self._fsynced_at >= self.fsync_bytes
             ):
-                os.fsync(self._file.fileno())
-                self._last_fsync = now
+                self._last_fsync, self._fsynced_at = now, self._mcap.offset
+                if self._fsync_thread is not None:
+                    self._fsync_due.set()
+                else:
+                    os.fsync(self._file.fileno())
         except OSError as e:
             self._error = e
             if self._queue is None:
                 raise
+
+    def _fsyncer(self) -> None:
+        """fsync the file when the writing thread asks, beside the writing (one at a time)."""
+        while True:
+            self._fsync_due.wait()
+            self._fsync_due.clear()
+            if self._stop.is_set():
+                return
+            try:
+                os.fsync(self._file.fileno())
+            except OSError as e:  # kept, and raised to the owner at its next call
+                if self._error is None:
+                    self._error = e
 
     def _background(self) -> None:
         """Write queued items in order; finish a chunk whose first message waited too long."""
@@ -384,6 +510,9 @@ class McapDeviceWriter:
         while True:
             try:
                 item, job = q.get(timeout=period)
+                if item is None:  # closing
+                    q.task_done()
+                    return
             except queue.Empty:
                 if self._stop.is_set():
                     return

@@ -42,6 +42,19 @@ def compressed_image(
     bgr: np.ndarray, t_ns: int, frame_id: str = "camera_color", fmt: str = "jpeg", quality: int = 90
 ) -> CompressedImage:
     """Encode a (H, W, 3) uint8 BGR image as a CompressedImage (``fmt`` = ``jpeg`` or ``png``)."""
+    msg, buf = compressed_image_parts(bgr, t_ns, frame_id, fmt, quality)
+    msg.data = buf.tobytes()
+    return msg
+
+
+def compressed_image_parts(
+    bgr: np.ndarray, t_ns: int, frame_id: str = "camera_color", fmt: str = "jpeg", quality: int = 90
+) -> tuple[CompressedImage, np.ndarray]:
+    """:func:`compressed_image` as (the message without ``data``, the encoded bytes as an array).
+
+    For ``McapDeviceWriter.write_proto(..., payload=buf)``, which writes the same message
+    without copying the encoded image.
+    """
     img = np.asarray(bgr)
     if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
         raise ValueError(f"color must be (H, W, 3) uint8 BGR, got {img.shape} {img.dtype}")
@@ -53,9 +66,9 @@ def compressed_image(
         raise ValueError(f"color format must be jpeg or png, got {fmt!r}")
     if not ok:
         raise ValueError(f"OpenCV could not encode a {img.shape} image as {fmt}")
-    msg = CompressedImage(frame_id=frame_id, format=fmt, data=buf.tobytes())
+    msg = CompressedImage(frame_id=frame_id, format=fmt)
     msg.timestamp.FromNanoseconds(int(t_ns))
-    return msg
+    return msg, buf
 
 
 def decode_compressed_image(msg: CompressedImage) -> np.ndarray:
@@ -70,20 +83,25 @@ def decode_compressed_image(msg: CompressedImage) -> np.ndarray:
 
 def depth_image(depth_mm: np.ndarray, t_ns: int, frame_id: str = "camera_color") -> RawImage:
     """A (H, W) uint16 depth map in millimetres as a RawImage ``16UC1`` (little-endian)."""
+    msg, rows = depth_image_parts(depth_mm, t_ns, frame_id)
+    msg.data = rows.tobytes()
+    return msg
+
+
+def depth_image_parts(
+    depth_mm: np.ndarray, t_ns: int, frame_id: str = "camera_color"
+) -> tuple[RawImage, np.ndarray]:
+    """:func:`depth_image` as (the message without ``data``, the little-endian C-order rows).
+
+    The rows are ``depth_mm`` itself when it is already little-endian and C-contiguous.
+    """
     d = np.asarray(depth_mm)
     if d.dtype != np.uint16 or d.ndim != 2:
         raise ValueError(f"depth must be (H, W) uint16 mm, got {d.shape} {d.dtype}")
     h, w = d.shape
-    msg = RawImage(
-        frame_id=frame_id,
-        width=w,
-        height=h,
-        encoding="16UC1",
-        step=2 * w,
-        data=d.astype("<u2", copy=False).tobytes(),
-    )
+    msg = RawImage(frame_id=frame_id, width=w, height=h, encoding="16UC1", step=2 * w)
     msg.timestamp.FromNanoseconds(int(t_ns))
-    return msg
+    return msg, np.ascontiguousarray(d.astype("<u2", copy=False))
 
 
 def decode_depth_image(msg: RawImage) -> np.ndarray:
