@@ -10,19 +10,30 @@ answers are identical.
 
 Every process runs each library on one thread (``dbtools.executor.pin_threads``, here in the
 main process too): the serial run is one core, and the client does not fight its workers.
-Each backend first does a warm-up run on a separate small database (worker start-up, imports,
-numba's cache, the database open; reported, not timed), so the timed runs start equal.
+The serial run is also repeated in a fresh process with the libraries' default threads
+(BLAS, numba, OpenCV one per core; ``serial_default_threads``), to show what the
+one-thread reference gives away.  Each backend first does a warm-up run on a separate small
+database (worker start-up, imports, numba's cache, the database open; reported, not timed),
+so the timed runs start equal.  On a parallel executor the harness runs methods of different
+recognizer classes side by side (``recognizers.harness``), so the client's own steps (the
+SRC codebook's k-means, index builds) overlap the workers' frames of the other methods.
 
 Beside the wall time, for the machine this runs on (2 cores shared with other work):
-- ``client_cpu_s``: CPU of this process (the serial sections: codebook, indexes, reports, and
-  the Dask scheduler and client);
+- ``client_cpu_s``: CPU of this process; ``client_comm_cpu_s`` the part in Dask's event-loop
+  threads (client and the local cluster's scheduler), ``client_work_cpu_s`` the rest (the
+  serial sections: codebook, indexes, vectors, reports);
 - ``task_cpu_s``: CPU the workers' tasks spent (each task's own thread), ``critical_cpu_s``
-  the busiest worker's share per map, ``worker_process_cpu_s`` all CPU of the worker
-  processes (tasks + Dask's event loop, nanny, pickling);
-- ``cpu_speedup``: serial CPU / (client CPU + critical task CPU), the speed-up the run would
-  have had with a free core per process; ``amdahl_bound``: the most the serial sections allow
-  (this run's client CPU taken as the serial section, the rest of the serial run's CPU split
-  evenly over the workers);
+  the busiest worker's share per map, ``per_fn`` the same per mapped function,
+  ``worker_process_cpu_s`` all CPU of the worker processes (tasks + Dask's event loop,
+  nanny, pickling);
+- ``serial_fraction``: for the serial run, its CPU outside the per-frame maps and jobs (the
+  serial executor counts them like a parallel one) over its whole CPU, with the Amdahl bound
+  for 2 workers; for a parallel run, its client work CPU over the serial run's CPU, and
+  ``amdahl_bound`` = 1 / (f + (1 - f) / workers), the speed-up if nothing overlapped the
+  client's sections; ``cpu_bound``: serial CPU / max(this run's CPU over the cores, its
+  longest process), the most the CPU this run spent allows once client and workers overlap;
+  ``task_inflation``: the workers' task CPU over the serial run's CPU in the same maps and
+  jobs (``per_fn`` lines print the ratio per mapped function);
 - ``load_1min`` and ``machine_idle_cores``: the load average and the idle cores (/proc/stat)
   during each run, and ``cores_used``: the CPU all processes of the run got per second of
   wall time, i.e. how much CPU the machine allowed.  (Linux groups a session's processes
@@ -70,6 +81,50 @@ def _children_cpu() -> dict[int, float]:
     return out
 
 
+def _loop_threads_cpu() -> float:
+    """CPU of this process's threads other than the main thread and the harness's method
+    threads: Dask's client and (local cluster) scheduler event loops, i.e. communication."""
+    import threading
+
+    import psutil
+
+    skip = {threading.main_thread().native_id}
+    skip |= {t.native_id for t in threading.enumerate() if t.name.startswith("bench-method")}
+    return sum(t.user_time + t.system_time for t in psutil.Process().threads() if t.id not in skip)
+
+
+_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
+
+
+def _serial_default(train: Path, test: Path, out: Path) -> dict:
+    """The serial run in a fresh process with the libraries' default threads (BLAS, numba,
+    OpenCV: one per core), to show whether the one-thread serial reference is handicapped."""
+    import subprocess
+
+    env = {k: v for k, v in os.environ.items() if k not in _THREAD_VARS}
+    env.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as the handdb package sets it
+    cmd = [sys.executable, __file__, "--serial-default", str(train), str(test), str(out)]
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _serial_default_child(train: str, test: str, out: str) -> int:
+    import numba
+
+    from dbtools.database import Database
+
+    train_db, test_db = (Database.open(p).filter(has_color=True) for p in (train, test))
+    _run(train_db, test_db, Path(out) / "warm", None)  # numba's cache, imports, page cache
+    c0, t0 = time.process_time(), time.perf_counter()
+    _run(train_db, test_db, Path(out) / "run", None)
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    r = {"wall_s": wall, "cpu_s": cpu, "cores_used": cpu / wall}
+    r["numba_threads"] = numba.get_num_threads()
+    r["answers"] = _predictions(Path(out) / "run")
+    print(json.dumps(r))
+    return 0
+
+
 def _predictions(folder: Path) -> list:
     """Every prediction row of every method, without the time column."""
     rows = []
@@ -86,7 +141,13 @@ def _run(train, test, out: Path, ex) -> dict:
 
     src_methods._CACHE.clear()  # every run pays its own feature extraction (fit and queries)
     return run_benchmark(
-        train, test, METHODS, "classify", out, executor=parallel_executor(ex), log=lambda s: None
+        train,
+        test,
+        METHODS,
+        "classify",
+        out,
+        executor=None if ex is None else parallel_executor(ex),
+        log=lambda s: None,
     )
 
 
@@ -94,7 +155,15 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="200 frames per letter (< 5 min)")
     ap.add_argument("--per-label", type=int, default=None, help="frames per letter to import")
+    ap.add_argument(
+        "--skip-default-threads",
+        action="store_true",
+        help="leave out the serial run with the libraries' default threads",
+    )
+    ap.add_argument("--serial-default", nargs=3, help=argparse.SUPPRESS)  # the child run
     args = ap.parse_args()
+    if args.serial_default:
+        return _serial_default_child(*args.serial_default)
     from dbtools.executor import pin_threads
 
     pin_threads()  # before numpy's BLAS starts its threads
@@ -144,11 +213,11 @@ def main() -> int:
                 warm_s = time.perf_counter() - t
                 ex.stats = new_stats() | {"scatter_s": 0.0}
                 load0, (idle0, tot0) = os.getloadavg()[0], _cpu_ticks()
-                kids0 = _children_cpu()
+                kids0, comm0 = _children_cpu(), _loop_threads_cpu()
                 c0, t0 = time.process_time(), time.perf_counter()
                 res = _run(train, test, tmp / f"run{k}", ex)
                 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
-                kids1 = _children_cpu()
+                kids1, comm_cpu = _children_cpu(), _loop_threads_cpu() - comm0
                 idle1, tot1 = _cpu_ticks()
                 st = ex.stats
                 ncores = len(os.sched_getaffinity(0))
@@ -158,6 +227,8 @@ def main() -> int:
                     "warm_up_s": warm_s,
                     "wall_s": wall,
                     "client_cpu_s": cpu,
+                    "client_comm_cpu_s": comm_cpu,
+                    "client_work_cpu_s": cpu - comm_cpu,
                     "task_cpu_s": st["task_cpu_s"],
                     "critical_cpu_s": st["critical_cpu_s"],
                     "task_wall_s": st["task_wall_s"],
@@ -172,10 +243,12 @@ def main() -> int:
                     "cores_used": (cpu + sum(v - kids0.get(pid, 0.0) for pid, v in kids1.items()))
                     / wall,
                     "accuracy": {m: res[m]["accuracy"] for m in METHODS},
+                    "per_fn": st.get("per_fn", {}),
                 }
             answers[name] = _predictions(tmp / f"run{k}")
             print(
-                f"{name:26s} wall {wall:6.1f} s  client CPU {cpu:5.1f} s  task CPU "
+                f"{name:26s} wall {wall:6.1f} s  client CPU {cpu:5.1f} s (Dask loops "
+                f"{comm_cpu:4.1f} s)  task CPU "
                 f"{r['task_cpu_s']:5.1f} s (busiest worker {r['critical_cpu_s']:5.1f} s, task wall "
                 f"{r['task_wall_s']:5.1f} s)  "
                 f"worker processes {r['worker_process_cpu_s']:5.1f} s  cores used "
@@ -184,19 +257,51 @@ def main() -> int:
                 f"warm-up {warm_s:.1f} s)",
                 flush=True,
             )
+            ref_fn = runs["serial"]["per_fn"]
+            for fname, f in sorted(r["per_fn"].items()):
+                ser = ref_fn.get(fname, {}).get("cpu_s")
+                vs = "" if name == "serial" or not ser else f" = serial x{f['cpu_s'] / ser:.2f}"
+                print(
+                    f"    {fname:22s} {f['items']:5d} items  task CPU {f['cpu_s']:5.2f} s{vs}  "
+                    f"busiest worker {f['critical_cpu_s']:5.2f} s"
+                )
+        default = None
+        if not args.skip_default_threads:
+            default = _serial_default(tmp / "asl-train", tmp / "asl-test", tmp / "default")
+            print(
+                f"serial, default threads   wall {default['wall_s']:6.1f} s  CPU "
+                f"{default['cpu_s']:5.1f} s  cores used {default['cores_used']:.2f} "
+                f"(numba threads {default['numba_threads']})",
+                flush=True,
+            )
     base = runs["serial"]
+    if default is not None:
+        default["identical_answers"] = default.pop("answers") == answers["serial"]
+        default["speedup"] = base["wall_s"] / default["wall_s"]
+    ncores = len(os.sched_getaffinity(0))
     for name, r in runs.items():
         r["speedup"] = base["wall_s"] / r["wall_s"]
         r["identical_answers"] = answers[name] == answers["serial"]
         if name == "serial":
-            r["cpu_speedup"] = 1.0
-            r["amdahl_bound"] = 1.0
+            # measured in the serial run itself: the CPU outside the per-frame maps and jobs
+            # (what a parallel executor takes over) is its serial section
+            f = max(r["client_cpu_s"] - r["task_cpu_s"], 0.0) / r["client_cpu_s"]
+            r.update(serial_fraction=f, amdahl_bound=1.0 / (f + (1.0 - f) / 2), cpu_bound=1.0)
+            r["task_inflation"] = None
             continue
-        r["cpu_speedup"] = base["client_cpu_s"] / (r["client_cpu_s"] + r["critical_cpu_s"])
-        # the client's CPU in this run is the serial section; the rest of the serial run's
-        # CPU, split evenly over the workers, is the best the parallel part can do
-        rest = max(base["client_cpu_s"] - r["client_cpu_s"], 0.0)
-        r["amdahl_bound"] = base["client_cpu_s"] / (r["client_cpu_s"] + rest / r["workers"])
+        serial_cpu = base["client_cpu_s"]
+        # the serial fraction: what stayed in the client in this run (codebook k-means, index
+        # builds, bookkeeping; not Dask's event loops), as a share of the serial run's CPU
+        f = min(r["client_work_cpu_s"] / serial_cpu, 1.0)
+        r["serial_fraction"] = f
+        r["amdahl_bound"] = 1.0 / (f + (1.0 - f) / r["workers"])  # if nothing overlapped it
+        # worker CPU for the work the serial run did in its own maps and jobs
+        r["task_inflation"] = r["task_cpu_s"] / max(base["task_cpu_s"], 1e-9)
+        # with the client's work beside the workers' (methods side by side), the run's own CPU
+        # over the cores, or its longest single process, is what bounds the wall time
+        total = r["client_cpu_s"] + r["worker_process_cpu_s"]
+        longest = max([r["client_cpu_s"], *r["per_worker_task_cpu_s"]])
+        r["cpu_bound"] = serial_cpu / max(total / min(ncores, r["workers"] + 1), longest)
     out = {
         "quick": args.quick,
         "frames_per_letter": per_label,
@@ -206,12 +311,28 @@ def main() -> int:
         "runs": runs,
         "dask_2_over_1": runs["dask local (1 worker)"]["wall_s"]
         / runs["dask local (2 workers)"]["wall_s"],
+        "serial_default_threads": default,
     }
     for name, r in runs.items():
+        extra = (
+            f"  serial fraction {r['serial_fraction']:.3f} (CPU outside the per-frame maps) -> "
+            f"Amdahl bound for 2 workers x{r['amdahl_bound']:.2f}"
+        )
+        if r["task_inflation"] is not None:
+            extra = (
+                f"  serial fraction {r['serial_fraction']:.3f} -> Amdahl bound "
+                f"x{r['amdahl_bound']:.2f}; CPU bound x{r['cpu_bound']:.2f}; worker task CPU / "
+                f"serial x{r['task_inflation']:.2f}"
+            )
         print(
-            f"speed-up {name:26s} wall x{r['speedup']:.2f}  CPU x{r['cpu_speedup']:.2f} "
-            f"(Amdahl bound x{r['amdahl_bound']:.2f})  identical answers: "
+            f"speed-up {name:26s} wall x{r['speedup']:.2f}{extra}  identical answers: "
             f"{r['identical_answers']}  load {r['load_1min'][0]:.1f}-{r['load_1min'][1]:.1f}"
+        )
+    if default is not None:
+        print(
+            f"serial with default threads: wall x{default['speedup']:.2f} of the one-thread serial "
+            f"run, CPU x{default['cpu_s'] / base['client_cpu_s']:.2f}, {default['cores_used']:.2f} "
+            f"cores used, identical answers: {default['identical_answers']}"
         )
     print(f"dask 2 workers against dask 1 worker: x{out['dask_2_over_1']:.2f}")
     print("wrote", write_result("scaleout" + ("_quick" if args.quick else ""), out))

@@ -16,18 +16,22 @@ from the folder themselves (a shared file system on a cluster).
 Results come back in input order whatever the backend.
 
 ``submit(fn, *args)`` runs one independent job (a report figure) on a worker and returns
-something with ``.result()``; the serial executor runs it at once.
+something with ``.result()``; the serial executor runs it at once.  Maps and jobs may be
+issued from several client threads at once (the harness fits methods side by side).
 
 Every parallel executor counts what its workers spent (:attr:`Executor.stats`): tasks, the
 CPU seconds of each task measured in the worker (``time.thread_time``: the task's own
 thread), the sum per worker process and, per map, the busiest worker's CPU (the map's
 critical path if every worker had a core of its own).  ``bench/bench_scaleout.py`` sets these
-beside the wall time, so that a machine without free cores reads as such.
+beside the wall time, so that a machine without free cores reads as such.  The serial
+executor counts its maps and jobs the same way (CPU of the calling thread), so the workers'
+task CPU can be set against the serial CPU of the same work.
 """
 
 from __future__ import annotations
 
 import os
+import threading
 import time
 from abc import ABC, abstractmethod
 from typing import Any, Callable, Sequence
@@ -70,8 +74,8 @@ class SampleRef(tuple):
     __slots__ = ()
 
 
-#: per worker process: database folder -> (poses file mtime, database, id -> row)
-_OPENED: dict[str, tuple[int, Any, dict[str, int]]] = {}
+#: per worker process: database folder -> (poses file mtime, id -> (row, pose, positions))
+_OPENED: dict[str, tuple[int, dict[str, tuple]]] = {}
 
 
 def _to_ref(item: Any) -> Any:
@@ -84,20 +88,34 @@ def _to_ref(item: Any) -> Any:
     return item
 
 
-def _from_ref(item: Any) -> Any:
-    if not isinstance(item, SampleRef):
-        return item
+def _open_rows(root: str) -> dict[str, tuple]:
+    """id -> (row, pose, positions) of a database folder, read once per worker process (the
+    way ``Database.__iter__`` builds its samples: one table-to-records pass, not a pandas row
+    lookup per sample, which costs more than some tasks' own work)."""
     from dbtools import dbformat
     from dbtools.database import Database
 
-    root, sid = item
     stamp = os.stat(os.path.join(root, dbformat.POSES)).st_mtime_ns  # a rebuilt folder reloads
     opened = _OPENED.get(root)
     if opened is None or opened[0] != stamp:
         db = Database.open(root)
-        opened = _OPENED[root] = (stamp, db, {k: i for i, k in enumerate(db.ids)})
-    _, db, rows = opened
-    return db[rows[sid]]
+        records = db.table.to_dict("records")
+        poses, positions = db.poses, db.positions
+        rows = {r["id"]: (r, poses[i], positions[i]) for i, r in enumerate(records)}
+        opened = _OPENED[root] = (stamp, rows)
+    return opened[1]
+
+
+def _from_ref(item: Any) -> Any:
+    if not isinstance(item, SampleRef):
+        return item
+    from pathlib import Path
+
+    from dbtools.database import Sample
+
+    root, sid = item
+    row, pose, positions = _open_rows(root)[sid]
+    return Sample(Path(root), row, pose.copy(), positions.copy())
 
 
 class SharedRef(str):
@@ -151,7 +169,12 @@ def new_stats() -> dict:
         "task_wall_s": 0.0,
         "critical_cpu_s": 0.0,
         "per_worker_cpu_s": {},
+        "per_fn": {},
     }
+
+
+#: the counters are updated by maps that may run at once from several client threads
+_STATS_LOCK = threading.Lock()
 
 
 class _Done:
@@ -172,19 +195,29 @@ class _TimedJob:
 
     def result(self) -> Any:
         value, pid, cpu, wall = self._future.result()
-        if not self._done:
-            self._done = True
-            st = self._stats
-            st["jobs"] += 1
-            st["task_cpu_s"] += cpu
-            st["task_wall_s"] += wall
-            st["critical_cpu_s"] += cpu  # a job runs beside the maps; counted as if alone
-            st["per_worker_cpu_s"][pid] = st["per_worker_cpu_s"].get(pid, 0.0) + cpu
+        with _STATS_LOCK:
+            if not self._done:
+                self._done = True
+                _count_job(self._stats, pid, cpu, wall)
         return value
 
 
-def _count(stats: dict, parts: list) -> list:
+def _count_job(st: dict, pid: int, cpu: float, wall: float) -> None:
+    st["jobs"] += 1
+    st["task_cpu_s"] += cpu
+    st["task_wall_s"] += wall
+    st["critical_cpu_s"] += cpu  # a job runs beside the maps; counted as if alone
+    st["per_worker_cpu_s"][pid] = st["per_worker_cpu_s"].get(pid, 0.0) + cpu
+
+
+def _count(stats: dict, parts: list, fn: Callable | None = None) -> list:
     """Add one map's task timings to ``stats``; the results, flattened in order."""
+    with _STATS_LOCK:
+        _count_locked(stats, parts, fn)
+    return [r for part in parts for r in part[0]]
+
+
+def _count_locked(stats: dict, parts: list, fn: Callable | None) -> None:
     per_worker: dict[int, float] = {}
     for _, pid, cpu, wall in parts:
         stats["tasks"] += 1
@@ -193,8 +226,17 @@ def _count(stats: dict, parts: list) -> list:
         per_worker[pid] = per_worker.get(pid, 0.0) + cpu
         stats["per_worker_cpu_s"][pid] = stats["per_worker_cpu_s"].get(pid, 0.0) + cpu
     stats["maps"] += 1
-    stats["critical_cpu_s"] += max(per_worker.values(), default=0.0)
-    return [r for part in parts for r in part[0]]
+    critical = max(per_worker.values(), default=0.0)
+    stats["critical_cpu_s"] += critical
+    if fn is not None:  # per mapped function: items, task CPU, busiest worker's CPU
+        f = stats.setdefault("per_fn", {}).setdefault(
+            getattr(fn, "__qualname__", str(fn)),
+            {"maps": 0, "items": 0, "cpu_s": 0.0, "critical_cpu_s": 0.0},
+        )
+        f["maps"] += 1
+        f["items"] += sum(len(p[0]) for p in parts)
+        f["cpu_s"] += sum(p[2] for p in parts)
+        f["critical_cpu_s"] += critical
 
 
 def _chunks(items: Sequence, n: int) -> list[list]:
@@ -233,13 +275,37 @@ class Executor(ABC):
 
 
 class SerialExecutor(Executor):
+    """The reference: every item here and now, in order.  It counts its maps like the
+    parallel executors (``stats``: CPU of this thread per mapped function and per job), so
+    that a bench sets the workers' task CPU beside the serial CPU of the same work."""
+
     in_process = True
 
     def __init__(self) -> None:
         self.stats = new_stats()
 
     def map(self, fn, items, shared=None):
-        return [fn(shared, x) for x in items]
+        c0, w0 = time.thread_time(), time.perf_counter()
+        out = [fn(shared, x) for x in items]
+        if out:
+            _count(
+                self.stats,
+                [(out, os.getpid(), time.thread_time() - c0, time.perf_counter() - w0)],
+                fn,
+            )
+        return out
+
+    def submit(self, fn, *args):
+        value, pid, cpu, wall = _timed_job(fn, args)
+        with _STATS_LOCK:
+            _count_job(self.stats, pid, cpu, wall)
+        return _Done(value)
+
+
+def count_serial(ex: Executor, fn: Callable, out: list, cpu_s: float, wall_s: float) -> None:
+    """Count a loop the caller ran itself over ``out`` (e.g. with a progress bar) as one map
+    of ``fn`` on the serial executor ``ex``."""
+    _count(ex.stats, [(out, os.getpid(), cpu_s, wall_s)], fn)
 
 
 class ProcessExecutor(Executor):
@@ -254,9 +320,14 @@ class ProcessExecutor(Executor):
         self.workers = workers or os.cpu_count() or 1
         self.chunks_per_worker = chunks_per_worker
         self._pool = None
+        self._pool_lock = threading.Lock()
         self.stats = new_stats()
 
     def _get_pool(self):
+        with self._pool_lock:  # maps from several client threads start one pool
+            return self._start_pool()
+
+    def _start_pool(self):
         if self._pool is None:
             import multiprocessing as mp
             from concurrent.futures import ProcessPoolExecutor
@@ -272,7 +343,7 @@ class ProcessExecutor(Executor):
         chunks = _chunks([_to_ref(x) for x in items], self.workers * self.chunks_per_worker)
         pool = self._get_pool()
         parts = list(pool.map(_call_with, [fn] * len(chunks), [shared] * len(chunks), chunks))
-        return _count(self.stats, parts)
+        return _count(self.stats, parts, fn)
 
     def submit(self, fn, *args):
         return _TimedJob(self._get_pool().submit(_timed_job, fn, args), self.stats)
@@ -294,6 +365,28 @@ _QUIET_CLUSTER = {
     "distributed.scheduler.work-stealing": False,  # tasks are queued on the scheduler anyway
     "distributed.scheduler.active-memory-manager.start": False,
 }
+
+
+_SPAWN_ENV = "distributed.nanny.pre-spawn-environ"
+
+
+def _worker_environ() -> dict:
+    """The environment a local cluster's nanny gives its worker processes: Dask's own, with
+    every library at one thread, but without its ``MALLOC_TRIM_THRESHOLD_=65536``.  Setting
+    that fixes glibc's thresholds (no dynamic mmap threshold), so every frame-sized array is
+    a fresh mmap, zero-filled page by page: 5-6x the page faults of the serial process and
+    ~25 % more CPU per frame task (measured on the ASL features); the workers then allocate
+    like the serial run."""
+    import dask
+    import distributed  # noqa: F401 - loads the nanny's defaults into dask.config
+
+    env = {k: v for k, v in dict(dask.config.get(_SPAWN_ENV, {})).items()}
+    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    # not NUMBA_NUM_THREADS: the nanny sets these in the client's own process too, and numba
+    # refuses a new value there once its threads run; pin_threads sets it in each worker first
+    env.update({v: "1" for v in _THREAD_VARS if v != "NUMBA_NUM_THREADS"})
+    env.setdefault("OMP_WAIT_POLICY", os.environ.get("OMP_WAIT_POLICY", "PASSIVE"))
+    return env
 
 
 class DaskExecutor(Executor):
@@ -326,16 +419,27 @@ class DaskExecutor(Executor):
 
             import dask
 
-            # the servers' own monitors take the GIL from the task thread many times a second;
-            # on a loaded machine each hand-over waits for a time slice
-            with dask.config.set(_QUIET_CLUSTER):
-                self._cluster = LocalCluster(
-                    n_workers=int(n_text),
-                    threads_per_worker=1,
-                    processes=True,
-                    dashboard_address=None,
-                    silence_logs=logging.ERROR,
-                )
+            # the nanny applies the workers' environment with os.environ.update in this
+            # process before it spawns them: the client's own environment is put back after
+            spawn_env = _worker_environ()
+            saved = {k: os.environ.get(k) for k in spawn_env}
+            try:
+                # the servers' own monitors take the GIL from the task thread many times a
+                # second; on a loaded machine each hand-over waits for a time slice
+                with dask.config.set(_QUIET_CLUSTER | {_SPAWN_ENV: spawn_env}):
+                    self._cluster = LocalCluster(
+                        n_workers=int(n_text),
+                        threads_per_worker=1,
+                        processes=True,
+                        dashboard_address=None,
+                        silence_logs=logging.ERROR,
+                    )
+            finally:
+                for k, v in saved.items():
+                    if v is None:
+                        os.environ.pop(k, None)
+                    else:
+                        os.environ[k] = v
             self.client = Client(self._cluster)
             if shared_dir is None:
                 import tempfile
@@ -374,7 +478,8 @@ class DaskExecutor(Executor):
             return []
         t0 = time.perf_counter()
         shared_f = self._share(shared) if shared is not None else None
-        self.stats["scatter_s"] += time.perf_counter() - t0
+        with _STATS_LOCK:
+            self.stats["scatter_s"] = self.stats.get("scatter_s", 0.0) + time.perf_counter() - t0
         chunks = _chunks([_to_ref(x) for x in items], self.workers * self.chunks_per_worker)
         try:
             futures = [self.client.submit(_call_with, fn, shared_f, c, pure=False) for c in chunks]
@@ -383,7 +488,7 @@ class DaskExecutor(Executor):
             if isinstance(shared_f, SharedRef):
                 os.unlink(shared_f)
         del futures, shared_f  # a scattered object is released on the workers
-        return _count(self.stats, parts)
+        return _count(self.stats, parts, fn)
 
     def submit(self, fn, *args):
         return _TimedJob(self.client.submit(_timed_job, fn, args, pure=False), self.stats)

@@ -74,9 +74,9 @@ class Recognizer(ABC):
         """``[fn(self, s) for s in samples]``, on the executor given to ``use_executor`` if any.
         ``fn`` must be a module-level function; it gets a copy of this recognizer in a worker."""
         ex = getattr(self, "_executor", None)
-        if ex is None or getattr(ex, "in_process", False):  # a one-worker cluster gets it too
+        if ex is None:
             return [fn(self, s) for s in samples]
-        return ex.map(fn, list(samples), shared=self)
+        return ex.map(fn, list(samples), shared=self)  # the serial executor counts its CPU
 
     def __getstate__(self) -> dict:
         state = dict(self.__dict__)

@@ -77,7 +77,21 @@ def parallel_executor(ex) -> Executor:
     """The query loop on a ``dbtools.executor.Executor`` (process pool or Dask): the fitted
     recognizer is sent to each worker once, the samples in chunks; results keep their order."""
     if getattr(ex, "workers", 1) <= 1 and type(ex).__name__ == "SerialExecutor":
-        return serial_executor
+
+        def serial(rec, samples: Iterable, desc: str = "", total: int | None = None):
+            # the progress bar of the serial loop, counted on the executor like its maps
+            c0, w0 = time.thread_time(), time.perf_counter()
+            out = serial_executor(rec, samples, desc, total)
+            if out:
+                from dbtools.executor import count_serial
+
+                count_serial(
+                    ex, predict_timed, out, time.thread_time() - c0, time.perf_counter() - w0
+                )
+            return out
+
+        serial.pool = ex  # the fit's per-frame maps and the figures count there too
+        return serial
 
     def run(rec, samples: Iterable, desc: str = "", total: int | None = None):
         items = list(samples)
@@ -213,14 +227,22 @@ def run_benchmark(
     }
     tip_boxes: dict[str, np.ndarray] = {}
     figures = []  # confusion figures drawn on the executor's workers, beside the next method
+    recs = []
     for name in methods:
-        rec = make_method(name, **method_options.get(name, {}))
+        recs.append((name, make_method(name, **method_options.get(name, {}))))
+
+    def one(name: str, rec, quiet: bool):
+        """Fit and score one method: (result, error boxes, figure job, log lines)."""
+        said: list[str] = []
+        say = said.append if quiet else log
+        tips: dict[str, np.ndarray] = {}
+        figure = None
         rec.set_task(task)
         r: dict = {"method": name, "task": task}
         train_db, test_db, skipped = _views_for(rec, all_train, all_test)
         if skipped:
             r["queries_without_required_frames"] = skipped
-            log(
+            say(
                 f"{name}: {skipped} of {len(all_test)} queries lack a {'/'.join(rec.requires)} frame and are left out"
             )
         test_ids = list(test_db.ids)
@@ -231,9 +253,8 @@ def run_benchmark(
             r["fit_error"] = (
                 f"no samples with the {'/'.join(rec.requires)} frames this method needs"
             )
-            results[name] = r
-            log(f"{name}: {r['fit_error']}")
-            continue
+            say(f"{name}: {r['fit_error']}")
+            return r, tips, None, said
         if getattr(executor, "pool", None) is not None:
             rec.use_executor(executor.pool)
         t0 = time.perf_counter()
@@ -241,9 +262,8 @@ def run_benchmark(
             rec.fit(train_db)
         except FrameError as e:
             r["fit_error"] = str(e)
-            results[name] = r
-            log(f"{name}: fit failed: {e}")
-            continue
+            say(f"{name}: fit failed: {e}")
+            return r, tips, None, said
         r["fit_s"] = time.perf_counter() - t0
         pairs = executor(rec, iter(test_db), desc=name, total=len(test_db))
         preds = [p for p, _ in pairs]
@@ -265,7 +285,7 @@ def run_benchmark(
             r["confusion"] = {"labels": labels, "matrix": cm.tolist()}
             if task == "classify":
                 png = out / f"confusion_{name}.png"
-                figures.append(_on_pool(executor, plot_confusion, cm, labels, png, name))
+                figure = _on_pool(executor, plot_confusion, cm, labels, png, name)
                 r["confusion_png"] = png.name
         if task == "regress":
             pp = np.array(
@@ -280,11 +300,11 @@ def run_benchmark(
             r["joint_mm"] = _stats(err["joint_mm"])
             if err["hand_frame"].any():  # glove-only poses: no wrist orientation to compare
                 r["pose_errors_in_hand_frame"] = int(err["hand_frame"].sum())
-            tip_boxes[name] = err["fingertip_mm"]
+            tips[name] = err["fingertip_mm"]
             best = _best_of(preds, truth_poses, train_pose, best_of)
             if best is not None:
                 r[f"fingertip_best_of_{best_of}_mm"] = _stats(best)
-                tip_boxes[f"{name} (best of {best_of})"] = best
+                tips[f"{name} (best of {best_of})"] = best
             if has_labels:
                 r["per_class_fingertip_mm"] = {
                     lab: _stats(err["fingertip_mm"][[t == lab for t in truth_labels]])
@@ -301,8 +321,14 @@ def run_benchmark(
         r["params"] = rec.params()
         r["info"] = rec.info()
         _write_predictions(out / f"predictions_{name}.csv", test_ids, truth_labels, preds, pairs)
+        say(_one_line(name, r))
+        return r, tips, figure, said
+
+    for name, r, tips, figure in _each_method(recs, one, executor, log):
         results[name] = r
-        log(_one_line(name, r))
+        tip_boxes.update(tips)
+        if figure is not None:
+            figures.append(figure)
     if task == "regress" and tip_boxes:
         plot_error_boxes(tip_boxes, out / "fingertip_errors.png", title="fingertip error per query")
         results["_run"]["fingertip_png"] = "fingertip_errors.png"
@@ -319,6 +345,50 @@ def run_benchmark(
 
     write_report(results, out / "report.md")
     return results
+
+
+def _each_method(recs, one, executor, log):
+    """(name, result, boxes, figure) per method, in the given order.
+
+    With a parallel executor, methods of different recognizer classes are fitted and scored
+    side by side (one client thread per class; methods of one class run one after another,
+    in order, because they share feature caches): while one method's client-side step runs
+    (a codebook's k-means, an index build) the workers serve another method's frames.  Each
+    method computes exactly what it would alone, so the answers are the serial ones; its log
+    lines are printed in method order."""
+    pool = getattr(executor, "pool", None)
+    lanes: dict[type, list[int]] = {}
+    for i, (_, rec) in enumerate(recs):
+        lanes.setdefault(type(rec), []).append(i)
+    if pool is None or getattr(pool, "in_process", False) or len(lanes) < 2:
+        for name, rec in recs:
+            r, tips, figure, _ = one(name, rec, False)
+            yield name, r, tips, figure
+        return
+    from concurrent.futures import Future, ThreadPoolExecutor
+
+    done = [Future() for _ in recs]
+
+    def lane(members: list[int]) -> None:
+        for k, i in enumerate(members):
+            try:
+                done[i].set_result(one(*recs[i], True))
+            except BaseException as e:  # noqa: BLE001 - re-raised in the caller, in order
+                done[i].set_exception(e)
+                for j in members[k + 1 :]:
+                    done[j].set_exception(
+                        RuntimeError(f"{recs[j][0]}: not run, {recs[i][0]} failed")
+                    )
+                return
+
+    with ThreadPoolExecutor(len(lanes), thread_name_prefix="bench-method") as threads:
+        for members in lanes.values():
+            threads.submit(lane, members)
+        for (name, _), fut in zip(recs, done, strict=True):
+            r, tips, figure, said = fut.result()
+            for line in said:
+                log(line)
+            yield name, r, tips, figure
 
 
 def _on_pool(executor, fn, *args):

@@ -1,5 +1,7 @@
 """The executor backends give the same results, in order, as the serial reference."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -141,3 +143,64 @@ def test_bad_local_cluster_size_is_a_user_error():
     pytest.importorskip("distributed")
     with pytest.raises(UserError, match="local:N"):
         make_executor(scheduler="local:two")
+
+
+def _worker_setup():
+    import os
+
+    import numba
+    from threadpoolctl import threadpool_info
+
+    return (
+        os.environ.get("MALLOC_TRIM_THRESHOLD_"),
+        {v: os.environ.get(v) for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")},
+        numba.get_num_threads(),
+        sorted({i["num_threads"] for i in threadpool_info()}),
+    )
+
+
+def test_local_cluster_workers_allocate_like_the_serial_run_on_one_thread():
+    """Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536 by default, which makes every frame-sized
+    array a fresh mmap (a quarter more CPU per frame task); the local cluster's workers must
+    not have it, and every library in them runs one thread."""
+    pytest.importorskip("distributed")
+    with make_executor(scheduler="local:2") as ex:
+        seen = ex.client.run(_worker_setup)
+    assert len(seen) == 2
+    for trim, env, numba_threads, pools in seen.values():
+        assert trim is None
+        assert env == {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+        assert numba_threads == 1 and pools == [1]
+
+
+def test_local_cluster_leaves_the_clients_environment_and_numba_alone(monkeypatch):
+    """The nanny sets its workers' environment with os.environ.update in the client's own
+    process; numba there then refuses to compile anything new once its threads run (a new
+    NUMBA_NUM_THREADS), and the client's libraries would be pinned to one thread."""
+    pytest.importorskip("distributed")
+    import numba
+    import numpy as np
+
+    @numba.njit(parallel=True)
+    def total(x):
+        s = 0.0
+        for i in numba.prange(len(x)):
+            s += x[i]
+        return s
+
+    for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        monkeypatch.delenv(v, raising=False)
+    assert total(np.ones(100)) == 100.0  # numba's threads run in this process
+    before = dict(os.environ)
+    with make_executor(scheduler="local:1") as ex:
+        assert ex.workers == 1
+        assert dict(os.environ) == before
+
+    @numba.njit(parallel=True)
+    def total2(x):
+        s = 0.0
+        for i in numba.prange(len(x)):
+            s += 2 * x[i]
+        return s
+
+    assert total2(np.ones(100)) == 200.0  # a new compilation in this process still works
