@@ -31,7 +31,7 @@ bench: $(STAMP)
 # kernels run as Python (NUMBA_DISABLE_JIT=1) so that mutants of jitted code are exercised.
 # MUTANTS narrows the run to mutant-name globs, e.g. MUTANTS='glove.protocol* sync.refine*'
 mutation: $(STAMP)
-	NUMBA_DISABLE_JIT=1 nice -n 10 $(VENV)/bin/mutmut run --max-children 2 $(MUTANTS)
+	NUMBA_DISABLE_JIT=1 nice -n 5 $(VENV)/bin/mutmut run --max-children 2 $(MUTANTS)
 	$(VENV)/bin/mutmut results
 	$(PY) tests/_mutation_scores.py
 

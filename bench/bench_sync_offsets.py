@@ -12,9 +12,12 @@ reported per-frame uncertainty covers the error, and the fingertip error caused 
 noise and resampling excluded), plus the total error of the aligned glove angles.  Reference
 measured in the same run on the same frames: the gestures-only clock (``whole_session=False``,
 offset and drift from the two gestures as before the whole-session refinement); the ratio
-whole-session / gestures-only worst error is printed per session and overall.
+whole-session / gestures-only worst error is printed per session and overall.  The stated
+uncertainty is scored across sessions: the fraction whose offset error at the reference is
+within 1, 2 and 3 of the reported sigmas (about 68 / 95 / 99.7 % when it is honest).
+``--seed S`` draws other sessions (motions, renders, clocks) than the standard set.
 
-    .venv/bin/python bench/bench_sync_offsets.py [--quick] [--sessions N]
+    .venv/bin/python bench/bench_sync_offsets.py [--quick] [--sessions N] [--seed S]
 """
 
 from __future__ import annotations
@@ -45,9 +48,11 @@ def _tips(angles: np.ndarray) -> np.ndarray:
     return forward_kinematics(p)[:, list(TIP_POINTS)]
 
 
-def run_one(i: int, rng: np.random.Generator, cam_cfg: SimCamera, duration: float) -> dict:
+def run_one(
+    i: int, rng: np.random.Generator, cam_cfg: SimCamera, duration: float, base: int = 0
+) -> dict:
     closing = i % 5 != 4
-    motion = session_motion(duration, seed=100 + i, closing_init=closing)
+    motion = session_motion(duration, seed=base + 100 + i, closing_init=closing)
     g = SimGlove(
         offset_ms=float(rng.uniform(-250, 250)),
         drift_ppm=float(rng.uniform(-200, 200)),
@@ -55,7 +60,7 @@ def run_one(i: int, rng: np.random.Generator, cam_cfg: SimCamera, duration: floa
         drop_prob=0.01,
         gaps=((float(rng.uniform(6, duration - 6)), float(rng.uniform(0.2, 0.5))),),
     )
-    cam, glove, truth = simulate_streams(motion, g, cam_cfg, seed=1000 + i)
+    cam, glove, truth = simulate_streams(motion, g, cam_cfg, seed=base + 1000 + i)
     t0 = time.perf_counter()
     r = sync_streams(cam, glove)
     el = time.perf_counter() - t0
@@ -90,6 +95,7 @@ def run_one(i: int, rng: np.random.Generator, cam_cfg: SimCamera, duration: floa
         "gestures_only_max_mapping_error_ms": float(np.max(np.abs(ref_err))),
         "gestures_only_drift_ppm": r0.clock.drift_ppm,
         "mapping_sigma_max_ms": float(sigma.max()),
+        "offset_sigma_ms": float(r.uncertainty_ns(r.clock.ref_ns)) / 1e6,
         "error_within_3_sigma": float(np.mean(np.abs(map_err) <= 3 * sigma)),
         "timing_events": 0 if fit is None else len(fit.events),
         "timing_inliers": 0 if fit is None else fit.n_inliers,
@@ -110,15 +116,19 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="4 short sessions at 160x120")
     ap.add_argument("--sessions", type=int, default=None)
+    ap.add_argument(
+        "--seed", type=int, default=None, help="draw other sessions than the standard set"
+    )
     args = ap.parse_args()
     n = args.sessions or (4 if args.quick else 20)
     cam_cfg = SimCamera(width=160, height=120) if args.quick else SimCamera(width=320, height=240)
     duration = 16.0 if args.quick else 22.0
-    rng = np.random.default_rng(2024)
+    rng = np.random.default_rng(2024 if args.seed is None else args.seed)
+    base = 0 if args.seed is None else 10_000 * (args.seed + 1)
     rows = []
     t0 = time.perf_counter()
     for i in range(n):
-        row = run_one(i, rng, cam_cfg, duration)
+        row = run_one(i, rng, cam_cfg, duration, base)
         rows.append(row)
         print(
             f"session {i:2d}: offset {row['offset_ms']:+8.2f} ms drift {row['drift_ppm']:+7.1f} ppm -> "
@@ -134,6 +144,7 @@ def main() -> int:
     mx = np.array([r["max_mapping_error_ms"] for r in rows])
     mx0 = np.array([r["gestures_only_max_mapping_error_ms"] for r in rows])
     period = float(np.median([r["frame_period_ms"] for r in rows]))
+    z = np.abs([r["offset_error_ms"] / r["offset_sigma_ms"] for r in rows])
     summary = {
         "sessions": n,
         "camera": f"{cam_cfg.width}x{cam_cfg.height} @ {cam_cfg.fps:g} fps",
@@ -163,6 +174,14 @@ def main() -> int:
             "of_maxima": float(mx.max() / mx0.max()),
         },
         "error_within_3_sigma_mean": float(np.mean([r["error_within_3_sigma"] for r in rows])),
+        "offset_error_coverage": {
+            "within_1_sigma": float(np.mean(z <= 1)),
+            "within_2_sigma": float(np.mean(z <= 2)),
+            "within_3_sigma": float(np.mean(z <= 3)),
+            "median_abs_z": float(np.median(z)),
+            "expected": "0.68 / 0.95 / 0.997, median |z| 0.67",
+        },
+        "seed": args.seed,
         "sync_tip_error_mm_mean": float(np.mean([r["sync_tip_error_mm"] for r in rows])),
         "total_tip_error_mm_mean": float(np.mean([r["total_tip_error_mm"] for r in rows])),
         "low_confidence_sessions": int(sum(r["low_confidence"] for r in rows)),
@@ -187,12 +206,19 @@ def main() -> int:
         f"{summary['ratio_worst_error_to_gestures_only']['of_maxima']:.2f}; frames within 3 sigma "
         f"{summary['error_within_3_sigma_mean']:.1%}"
     )
+    cov = summary["offset_error_coverage"]
+    print(
+        f"offset error at the reference within 1 / 2 / 3 stated sigmas: {cov['within_1_sigma']:.0%} / "
+        f"{cov['within_2_sigma']:.0%} / {cov['within_3_sigma']:.0%} of sessions (honest: 68 / 95 / 99.7 %), "
+        f"median |error / sigma| {cov['median_abs_z']:.2f} (honest: 0.67)"
+    )
     print(
         f"fingertip error from sync alone: {summary['sync_tip_error_mm_mean']:.3f} mm mean; aligned glove vs truth "
         f"(incl. glove noise, resampling): {summary['total_tip_error_mm_mean']:.2f} mm; low-confidence: "
         f"{summary['low_confidence_sessions']}; goal met: {summary['goal_met']}"
     )
-    path = write_result("sync_offsets" + ("_quick" if args.quick else ""), summary)
+    name = "sync_offsets" + ("_quick" if args.quick else "")
+    path = write_result(name + ("" if args.seed is None else f"_seed{args.seed}"), summary)
     print(f"wrote {path}")
     return 0
 

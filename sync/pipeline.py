@@ -386,9 +386,11 @@ def _second_channel(
     (``sig.hull``), averaged with the hull-deficit fit ``fit1`` (None: no usable second channel).
 
     The two channels see the same transitions through different silhouette measures, so their
-    timing errors are partly independent and their mean is the better clock.  Their errors are
-    correlated by an unknown amount (the glove's own noise is common to both), so the mean's
-    covariance is taken as the mean of the two covariances, which bounds it for any correlation.
+    timing errors are partly independent and their weighted mean (inverse offset variances) is
+    the better clock.  Their errors are correlated by an unknown amount (the glove's own noise
+    is common to both), so its covariance is taken as the same weighted mean of the two
+    covariances, which bounds it for any correlation, plus the covariance their disagreement
+    shows (a per-gesture error one channel's own events cannot see: both edges share it).
     """
     from dbtools.errors import DataError
 
@@ -415,12 +417,24 @@ def _second_channel(
     x = (ref - fit2.clock.ref_ns) * 1e-6
     jac = np.array([[1.0, x], [0.0, 1.0]])  # fit2's (offset, drift) moved to fit1's reference
     cov2 = jac @ fit2.cov @ jac.T
+    # weighted by the inverse of each channel's own offset variance (a channel whose events
+    # scatter more about its line is the worse clock), the weights' covariance mean as the bound
+    # for any correlation, plus the covariance the channels' disagreement shows (a two-point
+    # spread with weights a, 1 - a: a (1 - a) diff diff^T; for a mean of two equal channels a
+    # quarter of the difference squared, whose expectation is the mean's variance)
+    a = cov2[0, 0] / (fit1.cov[0, 0] + cov2[0, 0])
     clock = ClockModel(
-        0.5 * (fit1.clock.offset_ns + fit2.clock.offset_at(ref)),
-        0.5 * (fit1.clock.drift_ppm + fit2.clock.drift_ppm),
+        a * fit1.clock.offset_ns + (1 - a) * fit2.clock.offset_at(ref),
+        a * fit1.clock.drift_ppm + (1 - a) * fit2.clock.drift_ppm,
         ref,
     )
-    cov = 0.5 * (fit1.cov + cov2)
+    diff = np.array(
+        [
+            fit1.clock.offset_ns - fit2.clock.offset_at(ref),
+            fit1.clock.drift_ppm - fit2.clock.drift_ppm,
+        ]
+    )
+    cov = a * fit1.cov + (1 - a) * cov2 + a * (1 - a) * np.outer(diff, diff)
     for e in fit2.events:
         e.channel = "hull_area"
     fit = SessionFit(
@@ -433,7 +447,7 @@ def _second_channel(
     )
     src = (
         f"{src1}; averaged with the hull-area channel "
-        f"({fit2.n_inliers} of {len(fit2.events)} transitions)"
+        f"({fit2.n_inliers} of {len(fit2.events)} transitions, weight {1 - a:.2f})"
     )
     return clock, src, fit, cov
 
@@ -584,6 +598,8 @@ def sync_streams(
             )
             if both is not None:
                 clock, drift_source, fit, cov = both
+            cov = cov + np.diag([(p.refine.shared_floor_frames * period) ** 2, 0.0])
+            fit.cov = cov
     edges, residual_ms = _edge_consistency(
         t_c, cam_open, t_g, go, sig, gestures, coarse.peaks, clock, max_gap
     )

@@ -17,13 +17,18 @@ transition, seen in both streams, measures the offset at its own instant.
    scale and stays as close to ``h`` at the best shift as the gestures do (a
    flat hand closing to a fist, whose silhouette stays convex, does not; nor
    a posture change whose silhouette follows another map).
-3. ``robust_clock_fit``: ``offset(t) = offset + drift * (t - ref)`` through
-   the event offsets by iterated least squares with the driver's
-   clock-mapping drift as a Gaussian prior; events farther than ``reject_k``
-   robust sigmas (1.4826 MAD) from the line are rejected as outliers.
+3. Gestures: an opening directly followed by a closing is one gesture; its openness map is
+   fitted over both edges (hand distance and pose differ per gesture) and each edge is timed
+   again with it (``RefineParams.own_map``).  The two edges share that map and its errors.
+4. ``robust_clock_fit``: ``offset(t) = offset + drift * (t - ref)`` through the event
+   offsets, a gesture's two edges one unit (its mean; kept or rejected together), with the
+   driver's clock-mapping drift as a Gaussian prior.  Units farther than ``reject_k`` robust
+   sigmas (1.4826 MAD) from the line are rejected as outliers, judged first against a
+   Theil-Sen line (high breakdown), then against the least-squares line of those kept.
 
 The covariance of (offset, drift) gives the per-frame mapping uncertainty
-``sqrt(var_o + (t - ref)^2 var_d + 2 (t - ref) cov_od)``.
+``sqrt(var_o + (t - ref)^2 var_d + 2 (t - ref) cov_od)``; each gesture's error is a random
+effect (the scatter of the unit means, pooled with the gestures' half rise-fall differences).
 """
 
 from __future__ import annotations
@@ -32,7 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .clockfit import ClockModel, OpennessMap, fit_offset, interp_nan
+from .clockfit import ClockModel, OpennessMap, PeakInfo, fit_offset, interp_nan
 
 __all__ = [
     "RefineParams",
@@ -61,7 +66,14 @@ class RefineParams:
     to the line are never rejected (a single edge's sub-frame timing scatters by a few ms on a
     small silhouette, and too few events make the robust sigma itself uncertain); ``floor_ms``: the smallest event
     scatter assumed (sub-frame timing is not better than this);
-    ``prior_floor_ppm``: the smallest standard error granted to the clock-mapping drift prior.
+    ``prior_floor_ppm``: the smallest standard error granted to the clock-mapping drift prior;
+    ``own_map``: time the rise and fall of each gesture (an opening followed by a closing, the
+    open hand held at most ``max_hold_s`` between them) with that gesture's own openness map,
+    fitted over both edges (hand distance and pose differ per gesture); ``max_split_ms``: a
+    gesture whose rise and fall disagree by more than this is rejected whole;
+    ``shared_floor_frames``: the timing error (in camera frames) that every event of a session
+    shares and so none of them shows (the silhouette's openness and the glove's follow the
+    fingers a little differently; the clock fit never knows the offset better than this).
     """
 
     low: float = 0.3
@@ -78,6 +90,10 @@ class RefineParams:
     reject_min_ms: float = 5.0
     floor_ms: float = 0.3
     prior_floor_ppm: float = 1.0
+    own_map: bool = True
+    max_hold_s: float = 6.0
+    max_split_ms: float = 20.0
+    shared_floor_frames: float = 1 / 80
 
 
 @dataclass
@@ -91,6 +107,8 @@ class TimingEvent:
     level: float = 0.0  # RMS of camera openness minus h(glove openness) at the best shift
     inlier: bool = True
     channel: str = "hull_deficit"  # the camera signal it was timed in
+    group: int | None = None  # the gesture (rise + fall) it belongs to; None: an edge on its own
+    edge: str = ""  # "rise" (opening) or "fall" (closing), "" if unknown
 
 
 @dataclass
@@ -194,8 +212,36 @@ def event_offsets(
     search = params.search_ms * 1e6
     tc = np.asarray(t_cam, np.float64)
     co = np.asarray(cam_open, np.float64)
+    tg = np.asarray(t_glove, np.float64)
+    go = np.asarray(glove_open, np.float64)
+
+    def timed(c0: float, c1: float, guess: float, fixed: OpennessMap | None) -> PeakInfo | None:
+        """The shift in camera span (c0, c1) by correlation; None if weak or on the border."""
+        centre = 0.5 * (c0 + c1)
+        pk = fit_offset(
+            tc,
+            co,
+            tg,
+            go,
+            (c0, c1),
+            guess,
+            search_ns=search,
+            drift_ppm=coarse.drift_ppm,
+            ref_ns=centre,
+            step_ns=2e6,
+            exclusion_ns=0.5 * search,
+            max_gap_ns=max_gap_ns,
+            fixed_map=fixed,
+        )
+        if not (np.isfinite(pk.r) and pk.r >= params.min_r):
+            return None
+        if abs(pk.offset_ns - guess) >= search - 2e6:
+            return None  # optimum on the border: the true shift is not inside the search
+        return pk
+
     events = []
-    for w0, w1, change in windows:
+    spans = []  # (camera span, window index, direction) of each event
+    for i, (w0, w1, change) in enumerate(windows):
         c0, c1 = (float(x) for x in coarse.camera_time(np.array([w0, w1])))
         centre = 0.5 * (c0 + c1)
         sel = (tc >= c0) & (tc <= c1) & np.isfinite(co)
@@ -204,31 +250,60 @@ def event_offsets(
         lo, hi = np.percentile(co[sel], [5, 95])
         if hi - lo < params.min_camera_span:
             continue  # the camera does not see a fist/open change here
-        pk = fit_offset(
-            tc,
-            co,
-            t_glove,
-            glove_open,
-            (c0, c1),
-            coarse.offset_at(centre),
-            search_ns=search,
-            drift_ppm=coarse.drift_ppm,
-            ref_ns=centre,
-            step_ns=2e6,
-            exclusion_ns=0.5 * search,
-            max_gap_ns=max_gap_ns,
-            fixed_map=hmap,
-        )
-        if not (np.isfinite(pk.r) and pk.r >= params.min_r):
+        pk = timed(c0, c1, coarse.offset_at(centre), hmap)
+        if pk is None:
             continue
-        if abs(pk.offset_ns - coarse.offset_at(centre)) >= search - 2e6:
-            continue  # optimum on the border: the true shift is not inside the search
         h = pk.map if pk.map is not None else (lambda x: x)
         q = ClockModel(pk.offset_ns, coarse.drift_ppm, centre).glove_time(tc[sel])
-        gq = interp_nan(np.asarray(t_glove, np.float64), np.asarray(glove_open, np.float64), q)
+        gq = interp_nan(tg, go, q)
         level = float(np.sqrt(np.nanmean((co[sel] - h(gq)) ** 2)))
-        events.append(TimingEvent(centre, pk.offset_ns, pk.r, change, level))
+        edge = _direction(tg, go, w0, w1)
+        events.append(TimingEvent(centre, pk.offset_ns, pk.r, change, level, edge=edge))
+        spans.append(((c0, c1), i))
+    if params.own_map:
+        _time_gestures(events, spans, timed, params)
     return events
+
+
+def _direction(t: np.ndarray, s: np.ndarray, w0: float, w1: float) -> str:
+    """ "rise" if the openness ends the window (w0, w1) higher than it starts, else "fall"."""
+    v = s[(t >= w0) & (t <= w1)]
+    k = max(1, len(v) // 5)
+    if len(v) < 2:
+        return ""
+    return "rise" if float(np.mean(v[-k:])) > float(np.mean(v[:k])) else "fall"
+
+
+def _time_gestures(events: list[TimingEvent], spans: list, timed, params: RefineParams) -> None:
+    """Each opening directly followed by a closing (windows next to each other, the open hand
+    held at most ``max_hold_s``) is one gesture: its openness map is fitted over both edges at
+    the shift where they agree, and each edge is timed again with that map (in place).  The
+    events of a gesture get its ``group`` number; an edge whose gesture fit fails keeps its
+    timing with the shared map and stays on its own."""
+    group = 0
+    k = 0
+    while k + 1 < len(events):
+        a, b = events[k], events[k + 1]
+        (sa, ia), (sb, ib) = spans[k], spans[k + 1]
+        if not (
+            a.edge == "rise"
+            and b.edge == "fall"
+            and ib == ia + 1
+            and sb[0] - sa[1] <= params.max_hold_s * 1e9
+        ):
+            k += 1
+            continue
+        guess = 0.5 * (a.offset_ns + b.offset_ns)
+        pk = timed(sa[0], sb[1], guess, None)
+        if pk is not None and pk.map is not None and pk.map.increasing:
+            edges = [timed(sp[0], sp[1], pk.offset_ns, pk.map) for sp in (sa, sb)]
+            if all(e is not None for e in edges):
+                for ev, e in zip((a, b), edges, strict=True):  # offsets at the edges' centres
+                    ev.offset_ns, ev.r, ev.group = e.offset_ns, e.r, group
+                group += 1
+                k += 2
+                continue
+        k += 1
 
 
 def calibrated_events(
@@ -253,9 +328,13 @@ def calibrated_events(
 def _weighted_line(
     x: np.ndarray, y: np.ndarray, sigma: float, prior: tuple[float, float] | None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(offset ns, drift ppm) and covariance of ``y = o + d * x`` (x in s*1e3 = ns*1e-6) + prior on d."""
-    a = np.stack([np.ones_like(x), x], 1) / sigma
-    b = y / sigma
+    """(offset ns, drift ppm) and covariance of ``y = o + d * x`` (x in s*1e3 = ns*1e-6) + prior on d.
+
+    ``sigma``: the standard error of every ``y`` (ns), one for all or one each.
+    """
+    sig = np.asarray(sigma, np.float64)
+    a = np.stack([np.ones_like(x), x], 1) / (sig[:, None] if sig.ndim else sig)
+    b = y / sig
     if prior is not None:
         a = np.vstack([a, [0.0, 1.0 / prior[1]]])
         b = np.r_[b, prior[0] / prior[1]]
@@ -270,6 +349,27 @@ def _weighted_line(
     return cov @ (a.T @ b), cov
 
 
+def _units(events: list[TimingEvent]) -> list[np.ndarray]:
+    """Indices of the events judged and fitted together: the two edges of a gesture (same
+    ``group``), every other event on its own."""
+    out: dict[object, list[int]] = {}
+    for i, e in enumerate(events):
+        out.setdefault(("g", e.group) if e.group is not None else ("e", i), []).append(i)
+    return [np.array(v) for v in out.values()]
+
+
+def _theil_sen(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """(intercept, slope) of the Theil-Sen line: the median of the pairwise slopes, then the
+    median intercept.  Unlike least squares it is not pulled by a minority of far points."""
+    i, j = np.triu_indices(len(x), 1)
+    dx = x[j] - x[i]
+    ok = dx != 0
+    if not ok.any():
+        raise np.linalg.LinAlgError("degenerate clock fit")
+    slope = float(np.median((y[j] - y[i])[ok] / dx[ok]))
+    return float(np.median(y - slope * x)), slope
+
+
 def robust_clock_fit(
     events: list[TimingEvent],
     ref_ns: float,
@@ -278,55 +378,108 @@ def robust_clock_fit(
 ) -> SessionFit | None:
     """Offset and drift through the event offsets, outliers rejected, drift prior applied.
 
-    Returns None when fewer than three events (or two with a prior) remain: the line is not
-    determined by the events and the caller keeps its coarse clock.
+    The two edges of a gesture (events sharing a ``group``) share its openness map and its
+    errors, so they are one unit: judged by their mean offset (at their mean time), kept or
+    rejected together, and the line goes through the units' means.  A gesture whose edges
+    disagree by more than ``max_split_ms`` is rejected whole.  Outliers are judged against a
+    Theil-Sen start line through the units (a high-breakdown start: two far events of ten on
+    one side, or on opposite sides, neither pull it nor inflate the scatter they are judged
+    by), then against the least-squares line of the units kept, iterated.
+
+    The unit scatter ``sigma_ns`` is a random effect per unit: the residual RMS of the unit
+    means over their degrees of freedom, pooled with each gesture's half rise-fall difference
+    (which measures the same per-edge error the mean of two edges carries), never below
+    ``floor_ms``; so a one-gesture session is not granted the agreement of its two edges as
+    its accuracy.
+
+    Returns None when fewer than three events (or two with a prior) remain, or fewer than two
+    units (one with a prior): the line is not determined by the events and the caller keeps
+    its coarse clock.
     """
     n_min = 2 if prior is not None else 3
     if len(events) < n_min:
         return None
-    t = np.array([e.t_ns for e in events])
-    y = np.array([e.offset_ns for e in events])
-    x = (t - ref_ns) * 1e-6  # drift in ppm times x gives ns
-    keep = np.ones(len(t), bool)
+    t = np.array([e.t_ns for e in events], np.float64)
+    y = np.array([e.offset_ns for e in events], np.float64)
+    units = _units(events)
+    ut = np.array([t[u].mean() for u in units])
+    uy = np.array([y[u].mean() for u in units])
+    split = np.array([np.ptp(y[u]) if len(u) > 1 else 0.0 for u in units])
+    m = np.array([len(u) for u in units], np.float64)  # a unit mean of m edges: weight m
+    x = (ut - ref_ns) * 1e-6  # drift in ppm times x gives ns
+    keep = split <= params.max_split_ms * 1e6
     floor = params.floor_ms * 1e6
-    sigma = floor
-    # outliers are judged against the events' own line when they determine one (a wrong prior
+
+    def line(sel: np.ndarray, sigma: float, pr) -> tuple[np.ndarray, np.ndarray]:
+        # a unit mean of m edges: 1/m of an edge's variance, never below the floor
+        return _weighted_line(x[sel], uy[sel], np.maximum(sigma / np.sqrt(m[sel]), floor), pr)
+
+    # outliers are judged against the units' own line when they determine one (a wrong prior
     # must not turn good events into outliers); the prior joins in the final fit
-    loop_prior = None if len(t) >= 4 else prior
-    for _ in range(10):
-        if keep.sum() < (3 if loop_prior is None else 2):
-            return None
+    if len(units) >= 4 and keep.sum() >= 3:
         try:
-            sol, _cov = _weighted_line(x[keep], y[keep], sigma, loop_prior)
+            sol = np.array(_theil_sen(x[keep], uy[keep]))
         except np.linalg.LinAlgError:
             return None
-        res = y - (sol[0] + sol[1] * x)
-        mad = float(np.median(np.abs(res[keep] - np.median(res[keep]))))
-        sigma = max(1.4826 * mad, floor)
-        new = np.abs(res) <= max(params.reject_k * sigma, params.reject_min_ms * 1e6)
-        if len(t) < 4 or np.array_equal(new, keep):
-            break
-        keep = new
-    if keep.sum() < n_min:
+        for it in range(10):
+            res = uy - (sol[0] + sol[1] * x)
+            mad = float(np.median(np.abs(res[keep] - np.median(res[keep]))))
+            sigma = max(1.4826 * mad, floor)
+            new = (np.abs(res) <= max(params.reject_k * sigma, params.reject_min_ms * 1e6)) & (
+                split <= params.max_split_ms * 1e6
+            )
+            if new.sum() < 3:
+                return None
+            if it > 0 and np.array_equal(new, keep):
+                break
+            keep = new
+            try:
+                sol, _cov = line(keep, floor, None)
+            except np.linalg.LinAlgError:
+                return None
+    if m[keep].sum() < n_min or keep.sum() < (1 if prior is not None else 2):
         return None
     try:
-        sol, _cov = _weighted_line(x[keep], y[keep], sigma, prior)
+        sol, _cov = line(keep, floor, prior)
     except np.linalg.LinAlgError:
         return None
-    # the event scatter for the covariance: residual RMS over the degrees of freedom (the prior
-    # counts as one observation), never below the floor
-    res = y[keep] - (sol[0] + sol[1] * x[keep])
-    dof = int(keep.sum()) + (prior is not None) - 2
-    sigma = max(float(np.sqrt(np.sum(res**2) / max(dof, 1))), floor)
+    xe = (t - ref_ns) * 1e-6
+    ev_res = y - (sol[0] + sol[1] * xe)  # each edge's: the line's slope within a gesture removed
+    sigma = _unit_sigma(ev_res, units, keep, uy - (sol[0] + sol[1] * x), prior is not None, floor)
     try:
-        sol, cov = _weighted_line(x[keep], y[keep], sigma, prior)
+        sol, cov = line(keep, sigma, prior)
     except np.linalg.LinAlgError:
         return None
-    for e, k in zip(events, keep, strict=True):
-        e.inlier = bool(k)
+    for k, u in zip(keep, units, strict=True):
+        for i in u:
+            events[i].inlier = bool(k)
     return SessionFit(
         ClockModel(float(sol[0]), float(sol[1]), float(ref_ns)), cov, events, sigma, prior
     )
+
+
+def _unit_sigma(
+    ev_res: np.ndarray,
+    units: list[np.ndarray],
+    keep: np.ndarray,
+    res: np.ndarray,
+    with_prior: bool,
+    floor: float,
+) -> float:
+    """The scatter (ns) of one edge about the line (``ev_res``: each event's residual, ``res``:
+    each unit mean's), a unit mean of m edges having 1/m of its
+    variance: the weighted residual sum of squares of the unit means over their degrees of
+    freedom (the prior counts as one observation), pooled with twice the squared half rise-fall
+    difference of each gesture kept (one degree of freedom each; the mean and the half
+    difference of two edges have the same variance), at least ``floor``."""
+    m = np.array([len(u) for u in units], np.float64)
+    dof = int(keep.sum()) + with_prior - 2
+    ss = float(np.sum(m[keep] * res[keep] ** 2)) if dof > 0 else 0.0
+    halves = [0.5 * np.ptp(ev_res[u]) for k, u in zip(keep, units, strict=True) if k and len(u) > 1]
+    n = max(dof, 0) + len(halves)
+    if n == 0:
+        return floor
+    return max(float(np.sqrt((ss + 2.0 * float(np.sum(np.square(halves)))) / n)), floor)
 
 
 def refine_clock(

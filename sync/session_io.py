@@ -121,7 +121,9 @@ def load_session_streams(
     hull = np.full(len(t), np.nan)
     for fr in reader.frames(color=False, depth=True):
         i = pos.get(int(fr.host_ns))
-        if i is None or fr.depth is None or not any(a <= fr.host_ns <= b for a, b in spans):
+        if i is None or fr.seq != seq[i] or fr.depth is None:  # (not a frame kept above)
+            continue
+        if not any(a <= fr.host_ns <= b for a, b in spans):
             continue
         raw[i], hull[i] = camera_channels(fr.depth)
     labels = _prompt_labels(reader.events(), t)

@@ -8,11 +8,12 @@ four of docs/mutation.md: ``sync/`` (all its files together), ``dbtools/sampling
 
     python tests/_mutation_scores.py [--files]
     python tests/_mutation_scores.py --sample sync 600     # names of 600 random sync mutants
+    python tests/_mutation_scores.py --sample sync 250 1   # another draw (seed 1)
 
-``--sample MODULE N`` prints N mutant names of a module's files drawn at random (seed 0) from
+``--sample MODULE N [SEED]`` prints N mutant names of a module's files drawn at random (seed 0) from
 the generated mutants, for ``make mutation MUTANTS="$(...)"`` when the whole module takes longer
 than there is time for; the scores of the drawn mutants then estimate the module's score (the
-95 % interval printed with ``--sample-score MODULE N``).
+95 % interval printed with ``--sample-score MODULE N [SEED]``).
 """
 
 from __future__ import annotations
@@ -76,18 +77,18 @@ def _mutant_names(root: Path, module: str) -> list[str]:
     return names
 
 
-def _sample(root: Path, module: str, n: int) -> list[str]:
+def _sample(root: Path, module: str, n: int, seed: int = 0) -> list[str]:
     import random
 
     names = _mutant_names(root, module)
-    return sorted(random.Random(0).sample(names, min(n, len(names))))
+    return sorted(random.Random(seed).sample(names, min(n, len(names))))
 
 
-def _sample_score(root: Path, module: str, n: int) -> None:
+def _sample_score(root: Path, module: str, n: int, seed: int = 0) -> None:
     codes = {}
     for meta in root.rglob("*.py.meta"):
         codes.update(_read(meta))
-    st = Counter(status_by_exit_code[codes[m]] for m in _sample(root, module, n))
+    st = Counter(status_by_exit_code[codes[m]] for m in _sample(root, module, n, seed))
     done = sum(st.values()) - st["not checked"] - st["skipped"]
     k = st["killed"] + st["timeout"]
     p = k / done if done else float("nan")
@@ -101,11 +102,12 @@ def main(argv: list[str]) -> int:
     if not root.is_dir():
         print("no mutants/ folder: run `make mutation` first", file=sys.stderr)
         return 1
+    seed = int(argv[3]) if len(argv) > 3 else 0
     if argv[:1] == ["--sample"]:
-        print(" ".join(_sample(root, argv[1], int(argv[2]))))
+        print(" ".join(_sample(root, argv[1], int(argv[2]), seed)))
         return 0
     if argv[:1] == ["--sample-score"]:
-        _sample_score(root, argv[1], int(argv[2]))
+        _sample_score(root, argv[1], int(argv[2]), seed)
         return 0
     per_file = _counts(root)
     head = f"{'module':28s} {'total':>6s} {'killed':>7s} {'survived':>8s} {'no tests':>8s} {'unrun':>8s}  score"

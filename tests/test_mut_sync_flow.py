@@ -11,6 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from _sync_synth import mapping_error_ms, synthetic_streams
+from matplotlib.colors import to_hex
 from test_mut_sync_parts import _gesture
 
 from capture.sim_motion import session_motion
@@ -754,6 +755,11 @@ def test_plot_shows_both_alignments_and_the_residual(synced, tmp_path, monkeypat
             assert vx == pytest.approx([(c.t_rise - o) / 1e9, (c.t_fall - o) / 1e9, *gx])
             spans = [p for p in ax.patches]
             assert len(spans) == 3
+            # colour ties each event line and window to its series: glove vs camera
+            hexes = [to_hex(ln.get_color()) for ln in lines]
+            glove_c, cam_c = hexes[0], hexes[1]
+            assert glove_c != cam_c and hexes[2:4] == [cam_c] * 2 and hexes[4:] == [glove_c] * 2
+            assert all(to_hex(p.get_facecolor()[:3]) == cam_c for p in spans)
             assert (ax.get_legend() is not None) == (i == 0 and j == 0)
     leg = [t.get_text() for t in axes[0].get_legend().get_texts()]
     assert leg == ["glove openness", "camera openness"]
@@ -809,6 +815,8 @@ def test_plot_marks_outliers_and_low_confidence(synced, tmp_path, monkeypatch):
     assert len(crosses) == 1 and crosses[0].get_xdata()[0] == pytest.approx(
         (ev[1].t_ns - r.origin_ns) / 1e9
     )
+    dots = [ln for ln in ax.get_lines() if ln.get_marker() == "o"]
+    assert to_hex(crosses[0].get_color()) != to_hex(dots[0].get_color())
     assert "rejected outlier" in [t.get_text() for t in ax.get_legend().get_texts()]
     assert figs[0]._suptitle.get_text().endswith("confidence n/a  LOW CONFIDENCE")
     # no gesture, no refinement: one column, the first 12 s, a plain residual title

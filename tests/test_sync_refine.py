@@ -262,11 +262,38 @@ def test_two_channels_are_averaged(cycling):
     ref = both.clock.ref_ns
     o1, o2, ob = (r.clock.offset_at(ref) / 1e6 for r in (one, late, both))
     assert o2 - o1 == pytest.approx(4.0, abs=0.5)  # the late channel alone shows the delay
-    assert ob == pytest.approx(0.5 * (o1 + o2), abs=0.3)
+    w = (ob - o1) / (o2 - o1)  # the hull-area channel's weight: equally good, about half
+    assert 0.35 < w < 0.65
     assert {e.channel for e in both.session_fit.events} == {"hull_deficit", "hull_area"}
     assert {e.channel for e in one.session_fit.events} == {"hull_deficit"}
     assert "hull-area" in both.drift_source and "hull-area" not in one.drift_source
-    # the stated covariance is the mean of the two channels' own
+    # the stated covariance is the weighted mean of the two channels' own plus their
+    # disagreement's (a two-point spread: w (1 - w) times the difference squared): the 4 ms
+    # delay is a 2 ms sigma
+    between = w * (1 - w) * ((o2 - o1) * 1e6) ** 2
     assert both.mapping_cov[0, 0] == pytest.approx(
-        0.5 * (one.mapping_cov[0, 0] + late.mapping_cov[0, 0]), rel=0.3
+        (1 - w) * one.mapping_cov[0, 0] + w * late.mapping_cov[0, 0] + between, rel=0.3
     )
+    err = (ob - truth.clock.offset_at(ref) / 1e6) / (both.uncertainty_ns(ref) / 1e6)
+    assert abs(err) < 2.0  # the channel disagreement covers the 2 ms error of their mean
+
+
+def test_the_channel_whose_events_scatter_more_weighs_less(cycling):
+    """Inverse-variance weights: a hull-area channel seen 4 ms late and with ten times the
+    openness noise pulls the clock less than half-way."""
+    glove_cfg = SimGlove(offset_ms=40.0, drift_ppm=50.0)
+    cam_a, glove, truth = synthetic_streams(cycling, glove_cfg, seed=5)
+    cam_b, _, _ = synthetic_streams(
+        cycling, glove_cfg, seed=6, noise=0.04, delay_windows=((0, 100, 4.0),)
+    )
+    one = sync_streams(cam_a, glove)
+    late = sync_streams(CameraStream(cam_b.t_ns, cam_b.seq, openness=cam_b.openness), glove)
+    both = sync_streams(
+        CameraStream(cam_a.t_ns, cam_a.seq, openness=cam_a.openness, hull_area=cam_b.openness),
+        glove,
+    )
+    ref = both.clock.ref_ns
+    o1, o2, ob = (r.clock.offset_at(ref) / 1e6 for r in (one, late, both))
+    assert late.mapping_cov[0, 0] > one.mapping_cov[0, 0]
+    w = (ob - o1) / (o2 - o1)
+    assert 0.0 < w < 0.45
