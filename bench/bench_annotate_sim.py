@@ -15,8 +15,10 @@ differs from the fitter's model (``capture.sim_hand.SubjectHand.random``: every
 bone length +-10 %, finger radii +-20 %, palm width +-8 %, a smooth surface
 with waisted phalanges and elliptic cross-sections) and OAK-like stereo depth
 (``capture.sim_stereo``), with the noisy glove: fitted with the default model
-(uncalibrated) and with the hand calibrated from the open-hand frames
-(``dbtools.annotate.calibrate``).  Fingertip error pools the five tips of every
+(uncalibrated) and with the hand calibrated (``dbtools.annotate.calibrate``; ``--calibration
+bones``: every bone's length from open and flexed frames, ``digits``: one length per digit from
+the open-hand frames).  The bound line gives the calibrated model's error with the TRUE angles,
+on the true wrist and after the best rigid motion per frame.  Fingertip error pools the five tips of every
 frame; the ratio line divides the mismatched calibrated figures by the
 same-shape ones of this run.
 
@@ -49,6 +51,7 @@ from capture.sim_render import SensorNoise, SimRenderer  # noqa: E402
 from capture.sim_stereo import StereoNoise  # noqa: E402
 from dbtools.annotate.calibrate import (  # noqa: E402
     calibrate_from_depth,
+    calibration_frames,
     factors_vs,
     open_hand_frames,
 )
@@ -56,6 +59,7 @@ from dbtools.annotate.fit import FitParams  # noqa: E402
 from dbtools.annotate.outliers import outlier_frames  # noqa: E402
 from dbtools.annotate.refine import ALL_ANGLES, DEFAULT_REFINE  # noqa: E402
 from dbtools.annotate.runner import Annotator  # noqa: E402
+from dbtools.annotate.temporal import smooth_poses  # noqa: E402
 from dbtools.fk import forward_kinematics  # noqa: E402
 from dbtools.handmodel import TIP_POINTS, HandModel, clip_to_limits  # noqa: E402
 
@@ -64,11 +68,23 @@ WRONG_FIT_MM = 20.0
 
 
 def run_config(
-    name, frames, truth, angles, params, segmenter, model=None, true_model=None, times_s=None
+    name,
+    frames,
+    truth,
+    angles,
+    params,
+    segmenter,
+    model=None,
+    true_model=None,
+    times_s=None,
+    evaluate=None,
+    smooth=False,
 ):
+    """Fit every frame; the error over the frames ``evaluate`` (bool, default all).  With
+    ``smooth`` the figures are also given after the temporal pass (``dbtools.annotate.temporal``)
+    under ``"smoothed"``."""
     ann = Annotator(frames[0][1], model=model or HandModel(), params=params, segmenter=segmenter)
-    tm = true_model or HandModel()
-    errs, ok, times, cpu, failed, tips = [], [], [], [], 0, []
+    times, cpu = [], []
     fits = []
     for (depth, _intr), ang in zip(frames, angles, strict=False):
         t0, c0 = time.perf_counter(), time.process_time()
@@ -85,12 +101,40 @@ def run_config(
         None if times_s is None else np.asarray(times_s, float),
         pts if times_s is not None else None,
     )
-    n_outlier = int(out.sum())
-    flagged = sum((not r.ok) or bool(o) for r, o in zip(fits, out, strict=True))
+    ev = np.ones(len(fits), bool) if evaluate is None else np.asarray(evaluate, bool)
+    joints = [r.joints for r in fits]
+    out_d = _error_stats(
+        name, fits, joints, truth, out, ev, times, cpu, segmenter, params, true_model
+    )
+    if smooth and times_s is not None:
+        poses = np.array([r.pose for r in fits])
+        valid = np.array([r.ok for r in fits]) & ~out
+        c0 = time.process_time()
+        sm = smooth_poses(np.asarray(times_s, float), poses, valid)
+        cpu_s = time.process_time() - c0
+        fm = ann.fitter.model
+        js = [
+            forward_kinematics(sm.poses[i], fm) if valid[i] and sm.smoothed[i] else joints[i]
+            for i in range(len(fits))
+        ]
+        out_d["smoothed"] = _error_stats(
+            name + " SMOOTHED", fits, js, truth, out, ev, times, cpu, segmenter, params, true_model
+        )
+        out_d["smoothed"]["smooth_cpu_ms_per_frame"] = 1e3 * cpu_s / len(fits)
+    return out_d
+
+
+def _error_stats(name, fits, joints, truth, out, ev, times, cpu, segmenter, params, true_model):
+    tm = true_model or HandModel()
+    errs, ok, failed, tips = [], [], 0, []
+    n_outlier = int(out[ev].sum())
+    flagged = sum((not r.ok) or bool(o) for r, o, e in zip(fits, out, ev, strict=True) if e)
     tips_ok, wrong_unflagged = [], 0
-    for res, pose, o in zip(fits, truth, out, strict=True):
-        if np.all(np.isfinite(res.joints)):
-            e = np.linalg.norm(res.joints - forward_kinematics(pose, tm), axis=1)
+    for res, jt, pose, o, use in zip(fits, joints, truth, out, ev, strict=True):
+        if not use:
+            continue
+        if np.all(np.isfinite(jt)):
+            e = np.linalg.norm(jt - forward_kinematics(pose, tm), axis=1)
             errs.append(e.mean())
             tips.extend(e[list(TIP_POINTS)])
             good = res.ok and not o
@@ -108,7 +152,7 @@ def run_config(
     out = {
         "segmenter": segmenter,
         "refine": list(params.refine),
-        "frames": len(frames),
+        "frames": int(ev.sum()),
         "flagged": flagged,
         "no_pose": failed,
         "joint_err_mean_mm": float(e.mean()),
@@ -133,12 +177,36 @@ def run_config(
         f"{name:34s} err mean {out['joint_err_mean_mm']:6.2f} p95 {out['joint_err_p95_mm']:6.2f} "
         f"max {out['joint_err_max_mm']:6.1f} mm, tips p95 {out['fingertip_err_p95_mm']:6.2f} (unflagged: {out['unflagged_err_mean_mm']:5.2f} / "
         f"{out['unflagged_err_p95_mm']:5.2f}, tips p95 {out['unflagged_fingertip_err_p95_mm']:5.2f} max "
-        f"{out['unflagged_fingertip_err_max_mm']:5.1f}) | flagged {flagged}/{len(frames)} "
+        f"{out['unflagged_fingertip_err_max_mm']:5.1f}) | flagged {flagged}/{int(ev.sum())} "
         f"({n_outlier} outliers), unflagged > {WRONG_FIT_MM:g} mm: {wrong_unflagged} | CPU "
         f"{out['cpu_ms_per_frame_mean']:5.1f} ms/frame mean, {out['cpu_ms_per_frame_p95']:5.1f} p95 | wall "
         f"{out['ms_per_frame_mean']:5.1f} mean"
     )
     return out
+
+
+def calibration_bound(model, true_model, truth):
+    """What the calibrated ``model`` can reach at best: its joints with the TRUE angles against
+    the subject's (``true_model``) truth, on the true wrist and after the best rigid motion per
+    frame (Kabsch: the per-frame wrist absorbs what no depth shows, e.g. the palm's length)."""
+    a = forward_kinematics(truth, model)
+    b = forward_kinematics(truth, true_model)
+    e = np.linalg.norm(a - b, axis=2)
+    er = []
+    for p, q in zip(a, b, strict=True):
+        pc, qc = p.mean(0), q.mean(0)
+        u, _s, vt = np.linalg.svd((p - pc).T @ (q - qc))
+        d = np.sign(np.linalg.det(vt.T @ u.T))
+        r = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+        er.append(np.linalg.norm((p - pc) @ r.T + qc - q, axis=1))
+    er = np.array(er)
+    tips = list(TIP_POINTS)
+    return {
+        "true_wrist_fingertip_p95_mm": float(np.percentile(e[:, tips], 95)),
+        "true_wrist_joint_mean_mm": float(e.mean()),
+        "rigid_fingertip_p95_mm": float(np.percentile(er[:, tips], 95)),
+        "rigid_joint_mean_mm": float(er.mean()),
+    }
 
 
 def run_subject(key, subject, motion, t_ns, truth, noisy, params, res, g, args, rng):
@@ -150,16 +218,19 @@ def run_subject(key, subject, motion, t_ns, truth, noisy, params, res, g, args, 
         pose, _lab, fdir = motion.at(int(t))
         sframes.append((srend.render(pose, fdir).depth, srend.intrinsics))
     tag = f"scale {subject.model.scale:g}"
-    res[f"{key}_uncalibrated"] = run_config(
-        f"{g}, MISMATCHED {tag} + stereo, model",
-        sframes,
-        truth,
-        noisy,
-        params,
-        "auto",
-        true_model=subject.model,
-        times_s=t_ns * 1e-9,
-    )
+    if not args.goal_only:
+        res[f"{key}_uncalibrated"] = run_config(
+            f"{g}, MISMATCHED {tag} + stereo, model",
+            sframes,
+            truth,
+            noisy,
+            params,
+            "auto",
+            true_model=subject.model,
+            times_s=t_ns * 1e-9,
+            evaluate=args.evaluate,
+            smooth=args.smooth,
+        )
     # calibration from the session's open-hand frames (glove angles with the same noise)
     t_all = np.arange(0, motion.duration_ns, int(1e9 / 30))
     a_all = np.array([motion.at(int(t))[0][6:] for t in t_all])
@@ -167,7 +238,9 @@ def run_subject(key, subject, motion, t_ns, truth, noisy, params, res, g, args, 
         a_all + np.deg2rad(args.glove_noise_deg) * rng.standard_normal(a_all.shape)
     )
     samples = []
-    for i in open_hand_frames(a_all):
+    bones = args.calibration == "bones"
+    pick = calibration_frames(a_all) if bones else open_hand_frames(a_all)
+    for i in pick:
         pose, _lab, fdir = motion.at(int(t_all[i]))
         samples.append((int(i), srend.render(pose, fdir).depth, a_all[i]))
     c0 = time.process_time()
@@ -175,12 +248,22 @@ def run_subject(key, subject, motion, t_ns, truth, noisy, params, res, g, args, 
         srend.intrinsics,
         samples,
         HandModel(),
-        glove_sigma_deg=args.glove_sigma_deg if args.calibrate_angles else 0.0,
+        glove_sigma_deg=args.glove_sigma_deg if (args.calibrate_angles or bones) else 0.0,
+        per_bone=bones,
     )
     cal_s = time.process_time() - c0
     true_f = factors_vs(subject.model, HandModel())
+    cal.factors["bound"] = calibration_bound(cal.model, subject.model, truth)
     print(
-        f"calibration from {len(cal.frames)} open-hand frames in {cal_s:.1f} s CPU: scale "
+        f"calibration ({args.calibration}) from {len(cal.frames)} frames in {cal_s:.1f} s CPU: "
+        "bound (calibrated model, TRUE angles): on the TRUE wrist fingertip p95 "
+        f"{cal.factors['bound']['true_wrist_fingertip_p95_mm']:.2f} mm, joint mean "
+        f"{cal.factors['bound']['true_wrist_joint_mean_mm']:.2f}; best rigid fit fingertip p95 "
+        f"{cal.factors['bound']['rigid_fingertip_p95_mm']:.2f} mm, joint mean "
+        f"{cal.factors['bound']['rigid_joint_mean_mm']:.2f}"
+    )
+    print(
+        f"calibration from {len(cal.frames)} frames in {cal_s:.1f} s CPU: scale "
         f"{cal.factors['scale']:.3f} (true {true_f['scale']:.3f}), digit lengths "
         + " ".join(f"{v:.3f}" for v in cal.factors["digit_length"].values())
         + " (true "
@@ -197,6 +280,8 @@ def run_subject(key, subject, motion, t_ns, truth, noisy, params, res, g, args, 
         model=cal.model,
         true_model=subject.model,
         times_s=t_ns * 1e-9,
+        evaluate=args.evaluate,
+        smooth=args.smooth,
     )
     return cal, cal_s, true_f
 
@@ -234,6 +319,35 @@ def main() -> int:
         help="only the same-shape refined reference and the mismatched-hand configurations",
     )
     ap.add_argument("--subject-seed", type=int, default=4, help="seed of the simulated subject")
+    ap.add_argument(
+        "--calibration",
+        choices=("bones", "digits"),
+        default="bones",
+        help="hand calibration: every bone's length from open and flexed frames, the angles "
+        "refined at --glove-sigma-deg (bones), or one length per digit from open-hand frames "
+        "(digits, the earlier method)",
+    )
+    ap.add_argument(
+        "--window",
+        type=int,
+        default=0,
+        metavar="K",
+        help="fit also the K frames before and after each evaluated instant at 30 fps (a short "
+        "stretch of a real session around it, for --smooth); the errors stay those of the "
+        "evaluated instants",
+    )
+    ap.add_argument(
+        "--smooth",
+        action="store_true",
+        help="report every configuration also after the temporal pass "
+        "(dbtools.annotate.temporal) over the fitted frames",
+    )
+    ap.add_argument(
+        "--goal-only",
+        action="store_true",
+        help="only the goal's configuration: the default-size mismatched subject, calibrated "
+        "(with --mismatch-only's same-shape reference skipped too)",
+    )
     args = ap.parse_args()
     if args.glove_sigma_deg is None:
         args.glove_sigma_deg = args.glove_noise_deg
@@ -244,11 +358,19 @@ def main() -> int:
         if args.quick
         else np.arange(n) * int(1e9 / 30) + int(2e9)
     )
+    args.evaluate = None
+    if args.window > 0:
+        step = int(1e9 / 30)
+        win = (t_ns[:, None] + step * np.arange(-args.window, args.window + 1)[None, :]).ravel()
+        win = np.unique(np.clip(win, 0, motion.duration_ns))
+        args.evaluate = np.isin(win, t_ns)
+        t_ns = win
     rend = SimRenderer(seed=args.seed, noise=SensorNoise())
     frames, truth = [], []
     for t in t_ns:
         pose, _label, fdir = motion.at(int(t))
-        frames.append((rend.render(pose, fdir).depth, rend.intrinsics))
+        if not args.goal_only:  # the same-shape frames are not needed then
+            frames.append((rend.render(pose, fdir).depth, rend.intrinsics))
         truth.append(pose)
     truth = np.array(truth)
     rng = np.random.default_rng(args.seed)
@@ -266,10 +388,15 @@ def main() -> int:
     print(
         f"{n} simulated frames (640x480, noise sigma 1.5 mm at 1 m, edge dropout 0.3, forearm in view); "
         f"{'spread over the session' if args.quick else '30 fps from t=2 s'}"
+        + (
+            f"; each with its {args.window} frames before and after at 30 fps ({len(t_ns)} fitted)"
+            if args.window > 0
+            else ""
+        )
     )
     res = {}
     g = f"glove +{args.glove_noise_deg:g} deg"
-    if not args.mismatch_only:
+    if not (args.mismatch_only or args.goal_only):
         res["exact_auto"] = run_config(
             "exact glove, auto (default)",
             frames,
@@ -321,7 +448,7 @@ def main() -> int:
         refined = FitParams(
             refine=DEFAULT_REFINE, refine_common_abd_deg=10.0, refine_surface_weight=0.5
         )
-    if not args.no_refine or args.mismatch_only:
+    if (not args.no_refine or args.mismatch_only) and not args.goal_only:
         res["noisy_refined"] = run_config(
             f"{g}, auto, refined (same shape)",
             frames,
@@ -330,10 +457,15 @@ def main() -> int:
             refined,
             "auto",
             times_s=t_ns * 1e-9,
+            evaluate=args.evaluate,
+            smooth=args.smooth,
         )
     # mismatched subjects, stereo depth: the default hand size and an 8 % larger hand
     calibrations = {}
-    for key, scale in (("mismatch", 1.0), ("mismatch_larger", 1.08)):
+    subjects = (
+        (("mismatch", 1.0),) if args.goal_only else (("mismatch", 1.0), ("mismatch_larger", 1.08))
+    )
+    for key, scale in subjects:
         subject = SubjectHand.random(args.subject_seed, scale=scale)
         cal, cal_s, true_f = run_subject(
             key, subject, motion, t_ns, truth, noisy, refined, res, g, args, rng
@@ -344,16 +476,24 @@ def main() -> int:
             "true_factors": true_f,
             "cpu_s": cal_s,
         }
-    ref, mis = res["noisy_refined"], res["mismatch_calibrated"]
-    ratio = {
-        "fingertip_p95": mis["fingertip_err_p95_mm"] / ref["fingertip_err_p95_mm"],
-        "joint_mean": mis["joint_err_mean_mm"] / ref["joint_err_mean_mm"],
-    }
-    print(
-        f"mismatched calibrated / same shape (this run): fingertip p95 {ratio['fingertip_p95']:.2f}x, "
-        f"joint mean {ratio['joint_mean']:.2f}x; goal fingertip p95 <= 5 mm: "
-        f"{mis['fingertip_err_p95_mm']:.2f}, joint mean <= 5 mm: {mis['joint_err_mean_mm']:.2f}"
-    )
+    mis = res["mismatch_calibrated"]
+    ref = res.get("noisy_refined")
+    ratio = {}
+    if ref is not None:
+        ratio = {
+            "fingertip_p95": mis["fingertip_err_p95_mm"] / ref["fingertip_err_p95_mm"],
+            "joint_mean": mis["joint_err_mean_mm"] / ref["joint_err_mean_mm"],
+        }
+        print(
+            f"mismatched calibrated / same shape (this run): fingertip p95 "
+            f"{ratio['fingertip_p95']:.2f}x, joint mean {ratio['joint_mean']:.2f}x"
+        )
+    for tag, m in (("per frame", mis), ("smoothed", mis.get("smoothed"))):
+        if m is not None:
+            print(
+                f"goal ({tag}): fingertip p95 <= 5 mm: {m['fingertip_err_p95_mm']:.2f}, "
+                f"joint mean <= 5 mm: {m['joint_err_mean_mm']:.2f}"
+            )
     path = write_result(
         "annotate_sim",
         {
@@ -364,6 +504,9 @@ def main() -> int:
             "glove_sigma_deg": args.glove_sigma_deg,
             "refine_set": args.refine_set,
             "calibrate_angles": args.calibrate_angles,
+            "calibration": args.calibration,
+            "window": args.window,
+            "smooth": args.smooth,
             "noisy_glove_true_wrist_err_mean_mm": float(e_or.mean()),
             "results": res,
             "calibrations": calibrations,

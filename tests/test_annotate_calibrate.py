@@ -8,7 +8,12 @@ import pytest
 from capture.sim_hand import SubjectHand
 from capture.sim_motion import init_motion
 from capture.sim_render import SensorNoise, SimRenderer
-from dbtools.annotate.calibrate import calibrate_from_depth, factors_vs, open_hand_frames
+from dbtools.annotate.calibrate import (
+    calibrate_from_depth,
+    calibration_frames,
+    factors_vs,
+    open_hand_frames,
+)
 from dbtools.annotate.runner import Annotator
 from dbtools.annotate.truth import truth_report
 from dbtools.camera import Intrinsics
@@ -35,10 +40,14 @@ def session():
 
 @pytest.fixture(scope="module")
 def calibrated(session):
+    """The default calibration (``handdb annotate --calibrate auto``): every bone, from open
+    and flexed frames, each frame's angles free at the glove's error."""
     motion, rend, t, poses, fdirs = session
-    pick = open_hand_frames(poses[:, 6:], n=6)
+    pick = calibration_frames(poses[:, 6:])
     samples = [(int(i), rend.render(poses[i], fdirs[i]).depth, poses[i, 6:]) for i in pick]
-    return calibrate_from_depth(INTR, samples, HandModel()), pick
+    return calibrate_from_depth(
+        INTR, samples, HandModel(), per_bone=True, glove_sigma_deg=2.0
+    ), pick
 
 
 def test_open_hand_frames_are_the_flat_ones():
@@ -51,6 +60,7 @@ def test_open_hand_frames_are_the_flat_ones():
     assert np.all(open_hand_frames(a, usable=usable) >= 8)
 
 
+@pytest.mark.slow
 def test_calibration_recovers_size_and_a_longer_finger(session, calibrated):
     motion, rend, t, poses, fdirs = session
     cal, pick = calibrated
@@ -74,6 +84,21 @@ def test_calibration_recovers_size_and_a_longer_finger(session, calibrated):
     assert HandModel.from_dict(cal.to_dict()["model"]) == cal.model
 
 
+def test_per_digit_estimate_sees_the_larger_hand_and_the_longer_finger(session):
+    """The fast per-digit estimate (``--calibrate digits``, open-hand frames only): it keeps
+    each frame's fitted wrist, so it is less exact than the per-bone one (3-4 depth pixels
+    short per digit here), but it must still see the hand larger and the index longer."""
+    motion, rend, t, poses, fdirs = session
+    pick = open_hand_frames(poses[:, 6:], n=6)
+    samples = [(int(i), rend.render(poses[i], fdirs[i]).depth, poses[i, 6:]) for i in pick]
+    cal = calibrate_from_depth(INTR, samples, HandModel())
+    assert cal.residual_after_mm < cal.residual_before_mm
+    assert cal.factors["scale"] > 1.03
+    others = np.mean([cal.factors["digit_length"][d] for d in ("middle", "ring", "little")])
+    assert cal.factors["digit_length"]["index"] > others + 0.02
+
+
+@pytest.mark.slow
 def test_annotation_with_the_calibrated_hand_beats_the_model(session, calibrated):
     motion, rend, t, poses, fdirs = session
     cal, _pick = calibrated

@@ -153,3 +153,23 @@ def test_self_occlusion_fist_behind_the_palm():
             hidden_points(flat, rm, t).sum()
             == (~facing).sum() + self_occluded(pc[facing], flat, rm, t).sum()
         )
+
+
+def test_a_held_pose_of_lower_coverage_is_judged_by_its_own_fits():
+    """A 2 s hold of a pose the model covers less well (right fits, 0.86 against the
+    session's 0.99) is not flagged; a frame inside it lower still by a wrong fit's drop
+    is; without capture times the session alone judges and flags the whole hold."""
+    n = 300
+    rng = np.random.default_rng(4)
+    t = np.arange(n) / 30.0
+    res = 2.7 + 0.2 * rng.standard_normal(n)
+    cov = np.clip(0.99 + 0.005 * rng.standard_normal(n), 0, 1)
+    hold = slice(100, 160)
+    cov[hold] = 0.86 + 0.005 * rng.standard_normal(60)
+    cov[130] = 0.70  # a finger's width off within the hold
+    ok = np.ones(n, bool)
+    out, why = outlier_frames(res, cov, ok, t, np.zeros((n, 6, 3)))
+    assert np.flatnonzero(out).tolist() == [130], np.flatnonzero(out)
+    assert "coverage" in why[130]
+    out_s, _ = outlier_frames(res, cov, ok)
+    assert out_s[hold].sum() >= 55

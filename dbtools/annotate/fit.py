@@ -280,7 +280,7 @@ class HandFitter:
         hyps = initial_hypotheses(d, m, self.intrinsics, self.model, p.inplane_deg)
         cands = []
         for name, w0 in hyps:
-            w = self._icp(cloud, pts, nrm, w0, stages=p.stages[:2])
+            w = self._icp(cloud, pts, nrm, w0, stages=p.stages[:2], cut=p.score_cut_mm)
             r = self._score(w, *ctx, name)
             r.flags = self._flags(r)
             cands.append(r)
@@ -289,12 +289,22 @@ class HandFitter:
             [c.support for c in cands] + ([tracked.support] if tracked is not None else []),
             default=0.0,
         )
-        found = max(cands, key=lambda c: rank(c, ref)) if cands else None
-        if found is not None:
-            w = self._icp(cloud, pts, nrm, wrist_matrix(found.pose), stages=p.stages[-1:])
-            found = self._score(w, *ctx, found.init)
-            found.flags = self._flags(found)
-            ref = max(ref, found.support)
+        # the best few after the coarse stages get the fine stage too, then compete: a coarse
+        # fit of the right hand can still be a finger's width off and score below a
+        # self-consistent wrong one (the hand laid onto the forearm's far end)
+        top = sorted(cands, key=lambda c: rank(c, ref), reverse=True)[: max(1, p.search_keep)]
+        fine = []
+        for c in top:
+            w = self._icp(
+                cloud, pts, nrm, wrist_matrix(c.pose), stages=p.stages[-1:], cut=p.score_cut_mm
+            )
+            r = self._score(w, *ctx, c.init)
+            r.flags = self._flags(r)
+            fine.append(r)
+        found = None
+        if fine:
+            ref = max([ref] + [c.support for c in fine])
+            found = max(fine, key=lambda c: rank(c, ref))
         best = found
         if tracked is not None:
             if found is None:
@@ -415,11 +425,13 @@ class HandFitter:
         z = d[vs, us].astype(np.float64)
         return self.intrinsics.backproject(us, vs, z)
 
-    def _select(self, cloud: np.ndarray, wrist: np.ndarray) -> np.ndarray:
-        """Data points kept for the fit at this wrist estimate: ahead of the wrist line, near the hand."""
+    def _select(self, cloud: np.ndarray, wrist: np.ndarray, cut: float | None = None) -> np.ndarray:
+        """Data points kept for the fit at this wrist estimate: ahead of the wrist line (``cut``,
+        default ``wrist_cut_mm``), near the hand."""
         q = (cloud - wrist[:3, 3]) @ wrist[:3, :3]
         p = self.params
-        return (q[:, 1] > p.wrist_cut_mm) & ((q * q).sum(1) < p.crop_mm**2)
+        c = p.wrist_cut_mm if cut is None else cut
+        return (q[:, 1] > c) & ((q * q).sum(1) < p.crop_mm**2)
 
     def _visible(self, pts: np.ndarray, nrm: np.ndarray, wrist: np.ndarray) -> np.ndarray:
         pc = pts @ wrist[:3, :3].T + wrist[:3, 3]
@@ -427,14 +439,20 @@ class HandFitter:
         return (nc * pc).sum(1) < 0.2 * np.linalg.norm(pc, axis=1)
 
     def _icp(
-        self, cloud: np.ndarray, pts: np.ndarray, nrm: np.ndarray, wrist0: np.ndarray, stages=None
+        self,
+        cloud: np.ndarray,
+        pts: np.ndarray,
+        nrm: np.ndarray,
+        wrist0: np.ndarray,
+        stages=None,
+        cut: float | None = None,
     ) -> np.ndarray:
         """Coarse-to-fine point-to-plane ICP; returns the fitted 4x4 wrist (hand -> camera)."""
         p = self.params
         wrist = wrist0.copy()
         centre = palm_centre_hand(self.model)
         for dmax, k in stages or p.stages:
-            sel = self._select(cloud, wrist)
+            sel = self._select(cloud, wrist, cut)
             vis = self._visible(pts, nrm, wrist)
             if sel.sum() < p.min_points // 2 or vis.sum() < 50:
                 break
@@ -476,7 +494,7 @@ class HandFitter:
         border = sil.border
         q = (cloud - wrist[:3, 3]) @ wrist[:3, :3]
         r2 = (q * q).sum(1)
-        ahead = q[:, 1] > p.wrist_cut_mm
+        ahead = q[:, 1] > p.score_cut_mm
         wide = ahead & (r2 < p.wide_mm**2)
         sel = wide & (r2 < p.crop_mm**2)
         dist_w = np.abs(surf.distance(q[wide])) if wide.any() else np.zeros(0)
@@ -514,7 +532,7 @@ class HandFitter:
         exit_ahead = 0.0
         if len(border):
             exit_ahead = float(
-                np.mean(((border - wrist[:3, 3]) @ wrist[:3, :3])[:, 1] > p.wrist_cut_mm)
+                np.mean(((border - wrist[:3, 3]) @ wrist[:3, :3])[:, 1] > p.score_cut_mm)
             )
         return FitResult(
             pose=pose,

@@ -13,7 +13,8 @@ unflagged frame when
   its coverage as many below (the spread is floored so that a session of
   near-identical fits does not flag its ordinary scatter: ``RESIDUAL_FLOOR``
   of the median residual, ``COVERAGE_FLOOR`` of coverage); these need at least
-  ``MIN_FRAMES`` fitted frames;
+  ``MIN_FRAMES`` fitted frames; with capture times, by as much from the fits
+  within ``LOCAL_S`` (the same held pose) as well;
 - it jumps away from both neighbours: its wrist and fingertips lie farther
   from the straight interpolation between the neighbouring fits than a hand
   can get with ``MAX_HAND_ACCEL`` (a path with acceleration at most ``a``
@@ -44,6 +45,13 @@ MIN_FRAMES = 20
 MAX_HAND_ACCEL = 50_000.0
 #: fit noise allowed on top of the motion bound (mm)
 JUMP_TOL_MM = 10.0
+#: with capture times, a residual or coverage outlier must stand out from the fits within
+#: this many seconds too (the same held pose): how well a right fit's surface matches
+#: depends on the pose (a thumb pose of a hand unlike the model's covers less), so a run
+#: of right fits of one pose is not judged by the session's other poses alone
+LOCAL_S = 1.0
+#: fewest fits within ``LOCAL_S`` for the local test (fewer: the session test alone)
+MIN_LOCAL = 10
 
 
 def _robust(x: np.ndarray) -> tuple[float, float]:
@@ -82,10 +90,25 @@ def outlier_frames(
         med_c, sd_c = _robust(cov[ok])
         lim_r = med_r + OUTLIER_SIGMAS * max(sd_r, RESIDUAL_FLOOR * med_r)
         lim_c = med_c - OUTLIER_SIGMAS * max(sd_c, COVERAGE_FLOOR)
+        t_loc = None if time_s is None else np.asarray(time_s, float)
+
+        def local(i, x, floor, sign):
+            """Whether frame i also stands out from the fits of the same held pose."""
+            if t_loc is None:
+                return True
+            near = ok & (np.abs(t_loc - t_loc[i]) <= LOCAL_S)
+            near[i] = False
+            if near.sum() < MIN_LOCAL:
+                return True
+            m, sd = _robust(x[near])
+            return bool(sign * (x[i] - m) > OUTLIER_SIGMAS * max(sd, floor))
+
         for i in np.flatnonzero(ok & (res > lim_r)):
-            out[i], why[i] = True, f"residual {res[i]:.1f} mm > session {lim_r:.1f}"
+            if local(i, res, RESIDUAL_FLOOR * med_r, 1.0):
+                out[i], why[i] = True, f"residual {res[i]:.1f} mm > session {lim_r:.1f}"
         for i in np.flatnonzero(ok & (cov < lim_c) & ~out):
-            out[i], why[i] = True, f"coverage {cov[i]:.2f} < session {lim_c:.2f}"
+            if local(i, cov, COVERAGE_FLOOR, -1.0):
+                out[i], why[i] = True, f"coverage {cov[i]:.2f} < session {lim_c:.2f}"
     if time_s is not None and points is not None and n >= 3:
         t = np.asarray(time_s, float)
         p = np.asarray(points, float)

@@ -70,7 +70,16 @@ class FitParams:
     spacing_mm: float = 4.0
     crop_mm: float = 215.0
     wide_mm: float = 330.0
-    wrist_cut_mm: float = -12.0
+    #: data points behind this line (hand-frame y, mm) are the forearm and are left out: the
+    #: model ends at the wrist joint (y = 0), so points it cannot represent, if kept, pull a
+    #: short hand (a fist) down the arm, where they are explained by the palm's lower edge
+    wrist_cut_mm: float = 0.0
+    #: the same line for the score (which points the fit must explain, where the arm leaves
+    #: the image) and for the initial search's ICP: a band of the wrist beyond the joint, so
+    #: that a hand fitted onto the forearm, or facing the wrong way, leaves it unexplained,
+    #: and a start from the silhouette far off keeps the hand's base (on the real SR305
+    #: frames a search on the joint line alone loses it); tracking then fits from the joint
+    score_cut_mm: float = -12.0
     stages: tuple[tuple[float, float], ...] = ((40.0, 25.0), (20.0, 12.0), (10.0, 6.0))
     icp_iterations: int = 12
     inlier_mm: float = 10.0
@@ -86,6 +95,8 @@ class FitParams:
     jump_mm: float = 60.0
     jump_margin: float = 0.1
     inplane_deg: tuple[float, ...] = (-30.0, 0.0, 30.0)
+    #: initial-search hypotheses that get the fine ICP stage before the best is chosen
+    search_keep: int = 3
     refine: tuple[str, ...] = ()
     refine_bound_deg: float = 15.0
     #: bound (deg) of the common MCP abduction turn the refinement may add (0: none)

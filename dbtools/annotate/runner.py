@@ -39,6 +39,7 @@ from dbtools.annotate.outliers import flag_outlier_rows
 from dbtools.annotate.overlay import contact_strip, crop_box, depth_to_bgr, overlay
 from dbtools.annotate.render import render_mask
 from dbtools.annotate.table import COLOR_UV_COLUMNS, DEPTH_UV_COLUMNS, decode_mask, result_row
+from dbtools.annotate.temporal import smooth_rows
 from dbtools.camera import Intrinsics
 from dbtools.handmodel import DEFAULT_MODEL, N_ANGLES, HandModel
 from dbtools.silhouette import SegmentationError
@@ -173,6 +174,7 @@ def annotate_frames(
     color_extrinsic: np.ndarray | None = None,
     progress: Callable[[int, FitResult], None] | None = None,
     flag_outliers: bool = True,
+    smooth: bool = False,
 ) -> list[dict]:
     """Fit every frame; return the rows of ``annotations.parquet``.
 
@@ -184,6 +186,8 @@ def annotate_frames(
     annotator : the Annotator (its state carries over between frames).
     flag_outliers : after all frames, flag the wrong fits by the session's standard
         (``dbtools.annotate.outliers``).
+    smooth : then smooth the usable fits over time (``dbtools.annotate.temporal``; only
+        with capture times).
     """
     rows = []
     for i, fr in enumerate(frames):
@@ -213,6 +217,10 @@ def annotate_frames(
             progress(i, res)
     if flag_outliers:
         flag_outlier_rows(rows)
+    if smooth:
+        smooth_rows(
+            rows, annotator.fitter.model, annotator.intrinsics, color_intrinsics, color_extrinsic
+        )
     return rows
 
 

@@ -66,10 +66,12 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--calibrate",
-        choices=("auto", "off"),
+        choices=("auto", "bones", "digits", "off"),
         default="auto",
-        help="estimate the subject's digit lengths, radii and palm width from the open-hand "
-        "frames (glove flexions all small) and fit with that hand (auto), or keep the model",
+        help="estimate the subject's hand and fit with it: every bone's length, the digit radii "
+        "and the palm width from open-hand and flexed frames, their angles refined at "
+        "--glove-sigma-deg (auto = bones); one length per digit from the open-hand frames "
+        "(digits); or keep the model (off)",
     )
     p.add_argument(
         "--calibrate-angles",
@@ -96,6 +98,14 @@ def register(sub) -> None:
     )
     p.add_argument(
         "--limit", type=int, default=0, metavar="N", help="annotate only the first N frames"
+    )
+    p.add_argument(
+        "--smooth",
+        choices=("on", "off"),
+        default="on",
+        help="smooth the usable fits over time (a robust constant-velocity smoother whose "
+        "process noise adapts to fast motion; dbtools.annotate.temporal), or keep each frame's "
+        "own fit",
     )
     p.add_argument(
         "--no-mcap",
@@ -181,7 +191,8 @@ def run(args) -> int:
         raise DataError(f"{folder}: the session has no camera frames")
     intr = first.intrinsics
     calibration = None
-    if args.calibrate == "auto":
+    if args.calibrate != "off":
+        bones = args.calibrate in ("auto", "bones")
         calibration = _calibrate(
             reader,
             aligned,
@@ -190,13 +201,14 @@ def run(args) -> int:
             intr,
             model,
             args.limit,
-            args.glove_sigma_deg if args.calibrate_angles else 0.0,
+            args.glove_sigma_deg if (args.calibrate_angles or bones) else 0.0,
+            bones,
         )
         if calibration is not None:
             model = calibration.model
             f = calibration.factors
             print(
-                f"  hand calibration from {len(calibration.frames)} open-hand frames: scale "
+                f"  hand calibration from {len(calibration.frames)} frames: scale "
                 f"{f['scale']:.3f}, digit lengths "
                 + " ".join(f"{v:.3f}" for v in f["digit_length"].values())
                 + f", palm width {f['palm_width']:.3f} (residual "
@@ -209,13 +221,16 @@ def run(args) -> int:
         if i % 50 == 0:
             print(f"  frame {i}: {'ok' if res.ok else res.message}", file=sys.stderr)
 
-    rows = annotate_frames(frames(color=False), angles_for, annotator, progress=progress)
+    rows = annotate_frames(
+        frames(color=False), angles_for, annotator, progress=progress, smooth=args.smooth == "on"
+    )
     if not rows:
         raise DataError(f"{folder}: no frames were annotated")
     meta = {
         "session": str(folder),
         "params": asdict(params),
         "segmenter": args.segmenter,
+        "smooth": args.smooth,
         "hand_scale": args.hand_scale,
         "hand_model": model.to_dict(),
         "calibration": None if calibration is None else calibration.to_dict(),
@@ -287,15 +302,23 @@ def angles_for_rows(rows, by_seq, angles):
     return out
 
 
-def _calibrate(reader, aligned, angles, flags, intr, model, limit, glove_sigma_deg=0.0):
-    """The subject's hand from the session's open-hand frames, or None when there are none."""
+def _calibrate(
+    reader, aligned, angles, flags, intr, model, limit, glove_sigma_deg=0.0, per_bone=False
+):
+    """The subject's hand from the session's open-hand (and, ``per_bone``, flexed) frames, or
+    None when there are none."""
     import numpy as np
 
     from dbtools import aligned as AL
-    from dbtools.annotate.calibrate import calibrate_from_depth, open_hand_frames
+    from dbtools.annotate.calibrate import (
+        calibrate_from_depth,
+        calibration_frames,
+        open_hand_frames,
+    )
 
     seqs = aligned["frame_seq"].to_numpy()
-    pick = open_hand_frames(angles, usable=(flags & AL.EXCLUDE_FLAGS) == 0)
+    usable = (flags & AL.EXCLUDE_FLAGS) == 0
+    pick = calibration_frames(angles, usable) if per_bone else open_hand_frames(angles, usable)
     want = {int(seqs[i]): i for i in pick}
     samples = []
     for k, fr in enumerate(reader.frames(color=False)):
@@ -305,7 +328,9 @@ def _calibrate(reader, aligned, angles, flags, intr, model, limit, glove_sigma_d
             samples.append((int(fr.seq), np.asarray(fr.depth), angles[want[int(fr.seq)]]))
     if not samples:
         return None
-    cal = calibrate_from_depth(intr, samples, model, glove_sigma_deg=glove_sigma_deg)
+    cal = calibrate_from_depth(
+        intr, samples, model, glove_sigma_deg=glove_sigma_deg, per_bone=per_bone
+    )
     return cal if cal.frames else None
 
 
