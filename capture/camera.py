@@ -26,7 +26,8 @@ class CameraFrame:
     ``depth`` (H, W) uint16 mm; ``color`` (H, W, 3) uint8 BGR or None; ``host_ns`` capture time
     (host monotonic ns, mid-exposure); ``recv_ns`` host receive time; ``device_ns`` the device
     clock (ns) or None; ``truth`` (simulated sources) ``{"pose": (27,), "label": str,
-    "forearm_dir": (3,)}``.
+    "forearm_dir": (3,)}``.  The arrays belong to the frame: a source never reuses or changes
+    them after ``read`` returns (the session writer keeps them until they are written).
     """
 
     seq: int

@@ -216,17 +216,16 @@ def run(spec: dict) -> int:
 
 
 def _write_frame(writer: McapDeviceWriter, fr, fmt: str, quality: int) -> None:
+    """One frame's messages.  The encoded colour and the depth rows go to the writer as
+    payloads, without a copy: the writer holds them until their chunk is compressed, which
+    is safe because a CameraFrame's arrays are its own (no source reuses them)."""
     seq = fr.seq + 1  # MCAP sequence 0 means "none"
     recv, cap = fr.recv_ns, fr.host_ns
     if fr.color is not None:
-        writer.write_proto(
-            M.TOPIC_COLOR,
-            M.compressed_image(fr.color, cap, fmt=fmt, quality=quality),
-            recv,
-            cap,
-            seq,
-        )
-    writer.write_proto(M.TOPIC_DEPTH, M.depth_image(fr.depth, cap), recv, cap, seq)
+        msg, buf = M.compressed_image_parts(fr.color, cap, fmt=fmt, quality=quality)
+        writer.write_proto(M.TOPIC_COLOR, msg, recv, cap, seq, payload=buf)
+    msg, rows = M.depth_image_parts(fr.depth, cap)
+    writer.write_proto(M.TOPIC_DEPTH, msg, recv, cap, seq, payload=rows)
     writer.write_proto(
         M.TOPIC_CALIBRATION, M.camera_calibration(fr.intrinsics, cap), recv, cap, seq
     )

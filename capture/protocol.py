@@ -16,8 +16,12 @@ A protocol file::
     kind = "random"        # free natural motion
     duration_s = 8.0
 
-Each prompt is ``(t_start_s, t_end_s, label, text)`` relative to the recording start; the
-prompt events become the frame labels downstream.
+Each prompt is ``(t_s, t_end_s, label, text, t_hold_s)`` relative to the recording start: shown
+at ``t_s`` (when the subject should start moving), the target reached at ``t_hold_s`` (after the
+step's transition) and held until ``t_end_s``.  The prompt events become the frame labels
+downstream, over ``[t_hold_s, t_end_s)`` only: a frame on the way into a pose is not that pose
+(half-way from 'eight' to 'thumb' the hand still looks like 'eight'), so transitions stay
+unlabelled, as the simulator's own truth has them.
 """
 
 from __future__ import annotations
@@ -47,12 +51,19 @@ def read_toml(path: str | Path, what: str) -> dict:
 
 @dataclass(frozen=True)
 class Prompt:
-    """One instruction to the subject: shown at ``t_s``, held until ``t_end_s`` (seconds)."""
+    """One instruction to the subject: shown at ``t_s``, the pose held from ``t_hold_s`` until
+    ``t_end_s`` (seconds); frames are labelled over ``[t_label_s, t_end_s)``."""
 
     t_s: float
     t_end_s: float
     label: str
     text: str
+    t_hold_s: float | None = None  # None: the label applies from t_s (no transition scheduled)
+
+    @property
+    def t_label_s(self) -> float:
+        """Start of the labelled span: when the pose is to be held (``t_s`` if not given)."""
+        return self.t_s if self.t_hold_s is None else self.t_hold_s
 
 
 @dataclass
@@ -112,7 +123,7 @@ class Protocol:
         def add(angles, label, hold, move, text, prompt=True, **kw):
             t = keys[-1].t + keys[-1].hold + move
             if prompt:
-                prompts.append(Prompt(keys[-1].t + keys[-1].hold, t + hold, label, text))
+                prompts.append(Prompt(keys[-1].t + keys[-1].hold, t + hold, label, text, t))
             keys.append(Keyframe(t, np.asarray(angles, float), label, hold=hold, **kw))
 
         def init(prefix):
@@ -155,8 +166,9 @@ class Protocol:
                                 wrist_abd=abd,
                             )
                             first = False
+                    p0 = prompts[-1]
                     prompts[-1] = Prompt(
-                        prompts[-1].t_s, keys[-1].t + keys[-1].hold, "wrist_sweep", prompts[-1].text
+                        p0.t_s, keys[-1].t + keys[-1].hold, "wrist_sweep", p0.text, p0.t_hold_s
                     )
                 else:
                     dur = float(s.get("duration_s", 8.0))
@@ -176,8 +188,9 @@ class Protocol:
                             offset_mm=rng.normal(0, [20.0, 15.0, 30.0]),
                         )
                         first = False
+                    p0 = prompts[-1]
                     prompts[-1] = Prompt(
-                        prompts[-1].t_s, keys[-1].t + keys[-1].hold, "random", prompts[-1].text
+                        p0.t_s, keys[-1].t + keys[-1].hold, "random", p0.text, p0.t_hold_s
                     )
         if self.closing_init:
             init("end")
@@ -205,6 +218,7 @@ def default_prompts(duration_s: float, closing_init: bool = True) -> list[Prompt
                     t + INIT_MOVE_S + INIT_HOLD_S,
                     f"{prefix}_{lab}",
                     f"sync gesture: make a {pose}",
+                    t + INIT_MOVE_S,
                 )
             )
             t += INIT_MOVE_S + INIT_HOLD_S

@@ -291,13 +291,8 @@ def record(out: Path, cfg: dict, allow_missing: bool = False) -> int:
     check_out_dir(out)
     sup = Supervisor(out, cfg, daemons, duration, prompts, truth, allow_missing=allow_missing)
 
-    def _late(signum, _frame) -> None:  # after the supervisor: it has stopped, we are tidying up
-        try:
-            os.write(2, f"!!! {signal.Signals(signum).name} again: already stopping\n".encode())
-        except OSError:
-            pass
-
-    old = {s: signal.signal(s, _late) for s in (signal.SIGINT, signal.SIGTERM)}
+    # after the supervisor: it has stopped, we are tidying up
+    old = {s: signal.signal(s, say_already_stopping) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         try:
             code = sup.run()
@@ -315,6 +310,15 @@ def record(out: Path, cfg: dict, allow_missing: bool = False) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+
+
+def say_already_stopping(signum, _frame) -> None:
+    """Signal handler once the recording is stopping or has stopped: a further Ctrl-C only
+    says so."""
+    try:
+        os.write(2, f"!!! {signal.Signals(signum).name} again: already stopping\n".encode())
+    except OSError:
+        pass
 
 
 def _remove_unstarted(out: Path, existed: bool) -> None:

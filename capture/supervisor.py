@@ -483,9 +483,12 @@ class Supervisor:
             "prompt",
             p.text,
             label=p.label,
-            t_start_s=p.t_s,
+            # t_start..t_end is the span the label applies to (the pose held); t_shown_s is
+            # when the instruction appeared, a transition earlier
+            t_shown_s=p.t_s,
+            t_start_s=p.t_label_s,
             t_end_s=p.t_end_s,
-            t_start_ns=self.t0_ns + int(p.t_s * 1e9),
+            t_start_ns=self.t0_ns + int(p.t_label_s * 1e9),
             t_end_ns=self.t0_ns + int(p.t_end_s * 1e9),
             shown=shown,
         )

@@ -3,8 +3,9 @@
 Simulated: record a training and a test session (simulated camera + the CyberGlove
 emulator on a pty with an injected transport latency and clock drift, each session
 starting and ending with fist / open hand / fist), sync and annotate both, build a database with
-low-dispersion sampling from the training session, run SIG and SRC classification,
-SIG pose regression and the robustness suite on the test session, and write one
+low-dispersion sampling from the training session, run SIG and SRC classification of the
+held postures (the database: a fixed number of held frames per posture of the training
+session), SIG pose regression and the robustness suite on the test session, and write one
 report folder (``report.md`` + a self-contained ``report.html``).
 
 Real: import the ASL crops from ``../shared/data``, split them contiguously per
@@ -199,7 +200,41 @@ def build_databases(out: Path, sessions: dict[str, Path], epsilon_deg: float, ma
         max_samples=max_n,
     )
     test = build_database(out / "db" / "test", [sessions["test"]], session_frames, epsilon=0.0)
-    return {"train": train, "test": test}
+    # every usable training frame, for the classification database: the low-dispersion sample
+    # keeps one frame per point of pose space, so a posture held still for two seconds (one
+    # point) gives it only a few frames, while the transitions between postures fill Λ
+    frames = build_database(
+        out / "db" / "train_frames", [sessions["train"]], session_frames, epsilon=0.0
+    )
+    return {"train": train, "test": test, "train_frames": frames}
+
+
+def per_label(db, labels, k: int):
+    """``k`` samples of each label, evenly spread in time over its frames (every hold of it)."""
+    order = np.argsort(db.table["time_ns"].to_numpy(), kind="stable")
+    lab = np.asarray(db.labels, dtype=object)[order]
+    idx: list[int] = []
+    for name in labels:
+        i = order[lab == name]
+        if len(i):
+            idx += i[
+                np.unique(np.linspace(0, len(i) - 1, min(k, len(i))).round().astype(int))
+            ].tolist()
+    return db.take(sorted(idx))
+
+
+def label_check(db, session: Path) -> tuple[int, int]:
+    """(samples whose simulated truth is their label, samples): are the labels held poses?"""
+    from capture.session import SessionReader
+
+    gt = SessionReader(session).ground_truth()
+    truth = dict(zip(gt.frame_seq.tolist(), gt.labels.tolist(), strict=True))
+    hits = n = 0
+    for src, lab in zip(db.sources, db.labels, strict=True):
+        seq = int(str(src).rsplit("#seq", 1)[1])
+        hits += truth.get(seq) == lab
+        n += 1
+    return hits, n
 
 
 def _bench(train, test, methods, task, out: Path, ex, perturb=None) -> dict:
@@ -251,11 +286,13 @@ def _method_rows(results: dict, key: str) -> list[list[str]]:
 
 
 def _bench_section(
-    rep, title: str, results: dict, folder: Path, key: str, confusion: bool = True
+    rep, title: str, results: dict, folder: Path, key: str, confusion: bool = True, note: str = ""
 ) -> None:
     from recognizers.robustness import robustness_rows
 
     rep.heading(title)
+    if note:
+        rep.paragraph(note)
     head = (
         ["method", "accuracy", "frame errors", "query ms (median)", "query ms (p95)"]
         if key == "accuracy"
@@ -327,7 +364,8 @@ def run_sim(out: Path, workers: int, scheduler: str | None, quick: bool) -> list
     steps.done("annotations.parquet and annotate_preview/ in each session")
 
     steps.start(
-        "build: low-dispersion sampling of the training session (SIG paper, section 4); test database"
+        "build: low-dispersion sampling of the training session (SIG paper, section 4); test "
+        "database; every training frame (for the classification database)"
     )
     builds = build_databases(out, sessions, epsilon_deg=0.5, max_n=200 if quick else 400)
     tr_rep = builds["train"]
@@ -346,12 +384,26 @@ def run_sim(out: Path, workers: int, scheduler: str | None, quick: bool) -> list
     steps.done(f"covering radius {cover.max():.2f} deg, median {np.median(cover):.2f} deg")
 
     n_q = 150 if quick else 400
-    posture_train = train_db.filter(label=list(XU_POSTURES))
+    per_posture = 16 if quick else 25
+    # classification: held postures only (the protocol labels no transition frames); the
+    # database is a fixed number of held frames per posture of the training session
+    posture_train = per_label(
+        Database.open(out / "db" / "train_frames").filter(label=list(XU_POSTURES)),
+        XU_POSTURES,
+        per_posture,
+    )
     posture_test = _limit(test_db.filter(label=list(XU_POSTURES)), n_q)
+    checks = {
+        "train": label_check(posture_train, sessions["train"]),
+        "test": label_check(posture_test, sessions["test"]),
+    }
     with make_executor(workers, scheduler) as ex:
         steps.start(
-            f"classification on the test session ({len(posture_test)} posture frames, "
-            f"{len(posture_train)} labelled database samples): SIG, SIG-depth, SRC, SRC-Fourier, thumb-nn"
+            f"classification on the test session ({len(posture_test)} frames of held postures, "
+            f"{len(posture_train)} held frames of the training session, {per_posture} per posture; "
+            f"labels true to the simulator: "
+            + ", ".join(f"{n} {h}/{m}" for n, (h, m) in checks.items())
+            + "): SIG, SIG-depth, SRC, SRC-Fourier, thumb-nn"
         )
         cls = _bench(
             posture_train,
@@ -487,6 +539,18 @@ def run_sim(out: Path, workers: int, scheduler: str | None, quick: bool) -> list
         cls,
         out / "bench_classify",
         "accuracy",
+        note=(
+            f"Queries: {len(posture_test)} frames of the test session while a posture is held, "
+            f"evenly spread; the protocol labels a posture's hold only, so the frames on the way "
+            f"from one posture to the next are neither queried nor in the database. Database: "
+            f"{len(posture_train)} held frames of the training session, {per_posture} per posture "
+            f"spread over both of its holds (not the low-dispersion sample: a held posture is "
+            f"one point of pose space there, and the transitions fill it). The two sessions are "
+            f"two simulated subjects (different hands), so this is person-independent with one "
+            f"training subject. Labels checked against the simulator's truth: "
+            + ", ".join(f"{n} {h} of {m} held as labelled" for n, (h, m) in checks.items())
+            + "."
+        ),
     )
     _bench_section(rep, "Pose regression (test session)", reg, out / "bench_regress", "regress")
     _bench_section(rep, "Robustness", rob, out / "bench_robust", "accuracy", confusion=False)
@@ -518,7 +582,8 @@ def run_sim(out: Path, workers: int, scheduler: str | None, quick: bool) -> list
         + "; annotation joint error "
         + ", ".join(f"{n} {a['joint_mm_mean']:.1f} mm" for n, a in anns.items()),
         f"database: |Ω| {s_omega(tr_rep)} -> |Λ| {s['n_lambda']} (dispersion {s['dispersion']:.2f} deg)",
-        f"accuracy: {acc}",
+        f"accuracy on held postures ({len(posture_test)} queries, {len(posture_train)} held "
+        f"training frames): {acc}",
         f"median fingertip error: {tips}"
         + (f"; SIG5 {b5['median']:.1f} mm" if b5.get("n") else ""),
         f"time per query (median): {tq}",

@@ -69,16 +69,25 @@ def test_demo_runs_the_whole_flow_and_recovers_the_injected_latency(tmp_path):
     for name in ("train", "test"):
         sync = json.loads((out / "sessions" / name / "sync.json").read_text())
         latency = {"train": 120.0, "test": 80.0}[name]  # injected by the demo's rig files
-        # within 2 ms (a broken alignment is off by tens of ms), and sync's own stated sigma at
-        # the reference time stays small
+        # within 1 ms (a broken alignment is off by tens of ms), and sync's own stated sigma at
+        # the reference time stays small and covers the error
         sigma = sync["mapping_uncertainty"]["var_offset_ms2"] ** 0.5
         err = abs(sync["offset_ms"] + latency)
-        assert sigma < 5.0 and err < 2.0, (name, sync["offset_ms"], sigma)
+        assert sigma < 5.0 and err < 1.0 and err <= 3 * sigma, (name, sync["offset_ms"], sigma)
     assert (out / "sessions" / "test" / "annotations.parquet").is_file()
     cls = json.loads((out / "bench_classify" / "results.json").read_text())
     for m in ("sig", "src", "thumb-nn"):
         assert 0.0 <= cls[m]["accuracy"] <= 1.0 and cls[m]["n_queries"] > 0
     assert cls["sig"]["accuracy"] > 1 / 8  # better than chance over the eight postures
+    # classification asks about held postures only: every label of the database and of the
+    # queries is the simulator's true pose of that frame (no transition frames labelled)
+    import re
+
+    md = (out / "report" / "report.md").read_text()
+    held = dict(
+        (n, (int(h), int(m))) for n, h, m in re.findall(r"(train|test) (\d+) of (\d+) held", md)
+    )
+    assert set(held) == {"train", "test"} and all(h == m > 0 for h, m in held.values()), held
     rob = json.loads((out / "bench_robust" / "results.json").read_text())
     assert "rotate:90" in rob["sig"]["robustness"]
     # a second run into the same folder is refused instead of mixing two runs

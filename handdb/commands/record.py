@@ -74,4 +74,31 @@ def run(args) -> int:
             cfg[sec][key] = getattr(args, flag)
             names[(sec, key)] = "--" + flag.replace("_", "-")
     validate_config(cfg, names)
-    return record(args.out, cfg, allow_missing=args.allow_missing_device)
+    try:
+        return record(args.out, cfg, allow_missing=args.allow_missing_device)
+    finally:
+        # the recording has stopped and the process is on its way out: a Ctrl-C pressed now
+        # (a second or third press) must not turn the exit into a KeyboardInterrupt
+        _late_signals_only_say_so()
+
+
+def _late_signals_only_say_so() -> None:
+    import atexit
+    import signal
+
+    from capture.recording import say_already_stopping
+
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, say_already_stopping)
+    # the interpreter's shutdown puts the default action back for Python handlers (any thread
+    # may take a process signal, so blocking it in this one is not enough), but it keeps an
+    # ignored one: from the first exit handler on (the last registered runs first) a late
+    # press is ignored
+    atexit.register(_ignore, (signal.SIGINT, signal.SIGTERM))
+
+
+def _ignore(signals) -> None:
+    import signal
+
+    for s in signals:
+        signal.signal(s, signal.SIG_IGN)
