@@ -186,6 +186,7 @@ class CyberGlove(GloveDriver):
         self._next_attempt = 0.0
         self._backoff = backoff_s[0]
         self._last_rx = 0
+        self._link_delay_ns = 0  # the slowest command reply of the last connection
         self._last_dev: int | None = None
         self._last_time_ns: int | None = None
         self._poll_sent: int | None = None
@@ -308,8 +309,11 @@ class CyberGlove(GloveDriver):
         return bytes(buf)
 
     def _transact(self, ser, cmd: bytes, expect: bytes, nbytes: int, what: str) -> bytes:
+        sent = time.monotonic_ns()
         ser.write(cmd)
         got = self._read_for(ser, self.reply_timeout_s, expect, nbytes)
+        # a reply crosses the same link as the stream: its delay bounds when data can first arrive
+        self._link_delay_ns = max(self._link_delay_ns, time.monotonic_ns() - sent)
         i = got.find(expect)
         if i < 0 or len(got) - i < nbytes:
             if not got:
@@ -323,6 +327,7 @@ class CyberGlove(GloveDriver):
 
     def _connect(self) -> None:
         ser = self._open_port()
+        self._link_delay_ns = 0
         if self.low_latency_ms is not None:  # the kernel resets the timer when the adapter replugs
             self.latency_timer = set_low_latency(str(self.port), self.low_latency_ms)
         try:
@@ -372,7 +377,10 @@ class CyberGlove(GloveDriver):
             self._dev_unwrapped = 0
         self._fresh = True
         self._silent_since = None
-        self._last_rx = time.monotonic_ns()
+        # silence is counted from when the first record can arrive: a link that delays the
+        # replies by more than the silence timeout (a loaded USB hub, a long transport delay)
+        # would otherwise be declared silent, and reconnected, before its first record
+        self._last_rx = time.monotonic_ns() + self._link_delay_ns
         self._poll_sent = None
         self._backoff = self.backoff_s[0]
 
@@ -506,8 +514,8 @@ class CyberGlove(GloveDriver):
     def _send_poll(self) -> None:
         now = time.monotonic_ns()
         if self._poll_sent is None or now - self._poll_sent >= self.period_ns:
-            if self._poll_sent is None:
-                self._last_rx = now
+            if self._poll_sent is None:  # the first reply cannot come before the link's delay
+                self._last_rx = now + self._link_delay_ns
             self._ser.write(b"G")
             self._poll_sent = now
 

@@ -130,6 +130,33 @@ def test_unplug_replug_and_silence_detected():
         g.close()
 
 
+@pytest.mark.parametrize("mode", ["stream", "poll"])
+def test_slow_link_is_not_declared_silent_before_its_first_record(mode):
+    """A link delaying every byte by 2x the silence timeout: the first record after a
+    (re)connection comes 200 ms after the stream starts. That is not silence: the driver
+    counts silence from when data can first arrive (the command replies' delay), so one
+    stall costs one reconnection, not a cycle of them (each losing the samples sent while
+    it reconnects)."""
+    with GloveEmulator(faults=Faults(latency_ms=200.0)) as emu:
+        g = CyberGlove(str(emu.path), mode=mode, rate_hz=50 if mode == "poll" else 100)
+        g.open()
+        s0, ev0 = _collect(g, 1.0)
+        assert len(s0) > 20 and not [e.kind for e in ev0 if e.kind != "connected"], ev0
+        emu.stall(0.4)
+        s, ev = _collect(g, 3.0)
+        t_end = time.monotonic_ns()
+        g.close()
+    kinds = [e.kind for e in ev]
+    assert kinds.count("reconnected") == 1, kinds
+    after = kinds[kinds.index("reconnected") + 1 :]
+    assert "silent" not in after and "silent_reconnect" not in after, kinds
+    # and from the reconnection on the samples flow at the glove's rate
+    t_back = next(e.host_ns for e in ev if e.kind == "reconnected")
+    rate = 50 if mode == "poll" else 100
+    late = [x for x in s if x.host_ns > t_back]
+    assert len(late) >= 0.8 * rate * ((t_end - t_back) / 1e9 - 0.3), (len(late), t_end - t_back)
+
+
 def test_no_such_port():
     with pytest.raises(DeviceError, match="no such serial port"):
         CyberGlove("/dev/does-not-exist-glove").open()
