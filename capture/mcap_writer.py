@@ -102,9 +102,7 @@ def _fields_before(wire: bytes, number: int) -> int:
             return start
         kind = key & 7
         if kind == 0:  # varint
-            while wire[pos] >= 0x80:
-                pos += 1
-            pos += 1
+            _, pos = _read_varint(wire, pos)
         elif kind == 1:  # 64-bit
             pos += 8
         elif kind == 5:  # 32-bit
