@@ -327,9 +327,20 @@ class Database:
         pos = np.array([d[c] for c in F.POSITION_COLUMNS], dtype=np.float64).reshape(N_POINTS, 3)
         return Sample(self.root, d, pose, pos)
 
-    def __iter__(self) -> Iterator[Sample]:
+    def records(self) -> Iterator[tuple[dict, np.ndarray, np.ndarray]]:
+        """(row, pose, positions) of every sample, in table order.
+
+        ``row`` is the table row as a dict (column -> value), ``pose`` a (27,) float64 row of
+        :attr:`poses` and ``positions`` a (20, 3) float64 row of :attr:`positions` (views of
+        arrays built once for the whole table).  One table-to-records pass, not a pandas row
+        lookup per sample.
+        """
         records = self.table.to_dict("records")
         poses = self.poses
         positions = self.positions
         for i, d in enumerate(records):
-            yield Sample(self.root, d, poses[i], positions[i])
+            yield d, poses[i], positions[i]
+
+    def __iter__(self) -> Iterator[Sample]:
+        for d, pose, pos in self.records():
+            yield Sample(self.root, d, pose, pos)

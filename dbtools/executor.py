@@ -89,19 +89,17 @@ def _to_ref(item: Any) -> Any:
 
 
 def _open_rows(root: str) -> dict[str, tuple]:
-    """id -> (row, pose, positions) of a database folder, read once per worker process (the
-    way ``Database.__iter__`` builds its samples: one table-to-records pass, not a pandas row
-    lookup per sample, which costs more than some tasks' own work)."""
+    """id -> (row, pose, positions) of a database folder, read once per worker process
+    (through ``Database.records``, as ``Database.__iter__`` builds its samples: one
+    table-to-records pass, not a pandas row lookup per sample, which costs more than some
+    tasks' own work)."""
     from dbtools import dbformat
     from dbtools.database import Database
 
     stamp = os.stat(os.path.join(root, dbformat.POSES)).st_mtime_ns  # a rebuilt folder reloads
     opened = _OPENED.get(root)
     if opened is None or opened[0] != stamp:
-        db = Database.open(root)
-        records = db.table.to_dict("records")
-        poses, positions = db.poses, db.positions
-        rows = {r["id"]: (r, poses[i], positions[i]) for i, r in enumerate(records)}
+        rows = {r["id"]: (r, pose, pos) for r, pose, pos in Database.open(root).records()}
         opened = _OPENED[root] = (stamp, rows)
     return opened[1]
 
@@ -288,11 +286,7 @@ class SerialExecutor(Executor):
         c0, w0 = time.thread_time(), time.perf_counter()
         out = [fn(shared, x) for x in items]
         if out:
-            _count(
-                self.stats,
-                [(out, os.getpid(), time.thread_time() - c0, time.perf_counter() - w0)],
-                fn,
-            )
+            count_serial(self, fn, out, time.thread_time() - c0, time.perf_counter() - w0)
         return out
 
     def submit(self, fn, *args):
@@ -479,7 +473,7 @@ class DaskExecutor(Executor):
         t0 = time.perf_counter()
         shared_f = self._share(shared) if shared is not None else None
         with _STATS_LOCK:
-            self.stats["scatter_s"] = self.stats.get("scatter_s", 0.0) + time.perf_counter() - t0
+            self.stats["scatter_s"] += time.perf_counter() - t0
         chunks = _chunks([_to_ref(x) for x in items], self.workers * self.chunks_per_worker)
         try:
             futures = [self.client.submit(_call_with, fn, shared_f, c, pure=False) for c in chunks]
