@@ -407,7 +407,8 @@ def robust_clock_fit(
     split = np.array([np.ptp(y[u]) if len(u) > 1 else 0.0 for u in units])
     m = np.array([len(u) for u in units], np.float64)  # a unit mean of m edges: weight m
     x = (ut - ref_ns) * 1e-6  # drift in ppm times x gives ns
-    keep = split <= params.max_split_ms * 1e6
+    agree = split <= params.max_split_ms * 1e6  # a gesture's edges agree: it may be kept
+    keep = agree
     floor = params.floor_ms * 1e6
 
     def line(sel: np.ndarray, sigma: float, pr) -> tuple[np.ndarray, np.ndarray]:
@@ -425,9 +426,7 @@ def robust_clock_fit(
             res = uy - (sol[0] + sol[1] * x)
             mad = float(np.median(np.abs(res[keep] - np.median(res[keep]))))
             sigma = max(1.4826 * mad, floor)
-            new = (np.abs(res) <= max(params.reject_k * sigma, params.reject_min_ms * 1e6)) & (
-                split <= params.max_split_ms * 1e6
-            )
+            new = (np.abs(res) <= max(params.reject_k * sigma, params.reject_min_ms * 1e6)) & agree
             if new.sum() < 3:
                 return None
             if it > 0 and np.array_equal(new, keep):
