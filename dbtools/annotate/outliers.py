@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dbtools.annotate.result import EXCLUDE_FLAGS, FLAG_OUTLIER, flag_names
+from dbtools.annotate.result import FLAG_OUTLIER
 
 #: robust standard deviations away from the session's median that make a fit an outlier
 OUTLIER_SIGMAS = 4.0
@@ -141,18 +141,18 @@ def flag_outlier_rows(rows: list[dict]) -> int:
     that are wrong fits by the session's standard; returns how many were flagged."""
     if not rows:
         return 0
+    # not at import: the table module loads pandas, OpenCV and the hand model (numba)
+    from dbtools.annotate.table import row_times_s, set_flags
+
     res = np.array([r.get("residual_mm", np.nan) for r in rows], float)
     cov = np.array([r.get("coverage", np.nan) for r in rows], float)
     ok = np.array([bool(r.get("ok")) for r in rows])
-    t = np.array([r.get("frame_time_ns", 0) for r in rows], float) * 1e-9
+    t = row_times_s(rows)
     cols = [("w_tx", "w_ty", "w_tz")] + [(f"c_{n}_x", f"c_{n}_y", f"c_{n}_z") for n in _JUMP_POINTS]
     pts = np.array([[[r.get(c, np.nan) for c in trio] for trio in cols] for r in rows], dtype=float)
     dt = np.diff(t)
     timed = len(dt) > 0 and float(np.median(dt)) > 1e-3  # real capture times, not frame indices
     out, _why = outlier_frames(res, cov, ok, t if timed else None, pts if timed else None)
     for i in np.flatnonzero(out):
-        r = rows[i]
-        r["flags"] = int(r["flags"]) | FLAG_OUTLIER
-        r["ok"] = bool((r["flags"] & EXCLUDE_FLAGS) == 0)
-        r["status"] = "ok" if r["ok"] else ",".join(flag_names(r["flags"]))
+        set_flags(rows[i], int(rows[i]["flags"]) | FLAG_OUTLIER)
     return int(out.sum())

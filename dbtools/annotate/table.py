@@ -69,6 +69,44 @@ def decode_mask(data: bytes) -> np.ndarray | None:
     return m
 
 
+def set_flags(row: dict, flags: int) -> None:
+    """Set a row's ``flags`` and the ``ok`` and ``status`` columns that follow from them."""
+    row["flags"] = int(flags)
+    row["ok"] = bool((row["flags"] & EXCLUDE_FLAGS) == 0)
+    row["status"] = "ok" if row["ok"] else ",".join(flag_names(row["flags"]))
+
+
+def pose_columns(
+    pose: np.ndarray,
+    joints: np.ndarray,
+    depth_intrinsics: Intrinsics,
+    color_intrinsics: Intrinsics | None = None,
+    color_extrinsic: np.ndarray | None = None,
+) -> dict:
+    """The pose, joint and 2-D keypoint columns (column -> float) of a row.
+
+    ``pose`` (27,): wrist rotation vector and translation (mm), 21 joint angles (rad);
+    ``joints`` (20, 3) mm in the depth camera frame.  The keypoints in the depth image
+    (``d_*``) and the color image (``i_*``: ``color_intrinsics``, default the depth
+    camera's, after ``color_extrinsic``) are there only when every joint is finite and in
+    front of the camera (z > 0); otherwise those columns are left out, for the caller to
+    fill or keep.
+    """
+    cols = dict(zip(WRIST_COLUMNS + ANGLE_COLUMNS, map(float, pose), strict=True))
+    cols.update(zip(CAMERA_COLUMNS, map(float, joints.reshape(-1)), strict=True))
+    if np.all(np.isfinite(joints)) and np.all(joints[:, 2] > 0):
+        duv = project_points(joints, depth_intrinsics)
+        cuv = project_points(joints, color_intrinsics or depth_intrinsics, color_extrinsic)
+        cols.update(zip(DEPTH_UV_COLUMNS, map(float, duv.reshape(-1)), strict=True))
+        cols.update(zip(COLOR_UV_COLUMNS, map(float, cuv.reshape(-1)), strict=True))
+    return cols
+
+
+def row_times_s(rows: list[dict]) -> np.ndarray:
+    """(N,) capture times (s) of rows of ``annotations.parquet`` (0 where a row has none)."""
+    return np.array([r.get("frame_time_ns", 0) for r in rows], float) * 1e-9
+
+
 def result_row(
     result: FitResult,
     frame_index: int,
@@ -84,20 +122,15 @@ def result_row(
         "frame_index": int(frame_index),
         "frame_seq": int(frame_seq),
         "frame_time_ns": int(frame_time_ns),
-        "flags": int(result.flags),
-        "ok": bool((result.flags & EXCLUDE_FLAGS) == 0),
     }
-    row["status"] = "ok" if row["ok"] else ",".join(flag_names(result.flags))
-    row.update(zip(WRIST_COLUMNS, map(float, result.pose[:6]), strict=False))
-    row.update(zip(ANGLE_COLUMNS, map(float, result.pose[6:]), strict=False))
-    row.update(zip(CAMERA_COLUMNS, map(float, result.joints.reshape(-1)), strict=False))
-    if np.all(np.isfinite(result.joints)) and np.all(result.joints[:, 2] > 0):
-        duv = project_points(result.joints, depth_intrinsics)
-        cuv = project_points(result.joints, color_intrinsics or depth_intrinsics, color_extrinsic)
-    else:
-        duv = cuv = np.full((len(POINT_NAMES), 2), np.nan)
-    row.update(zip(DEPTH_UV_COLUMNS, map(float, duv.reshape(-1)), strict=False))
-    row.update(zip(COLOR_UV_COLUMNS, map(float, cuv.reshape(-1)), strict=False))
+    set_flags(row, result.flags)
+    row.update(
+        pose_columns(
+            result.pose, result.joints, depth_intrinsics, color_intrinsics, color_extrinsic
+        )
+    )
+    for c in DEPTH_UV_COLUMNS + COLOR_UV_COLUMNS:  # no keypoints: NaN, in the columns' order
+        row.setdefault(c, float("nan"))
     row.update(
         {
             "residual_mm": float(result.residual_mm),

@@ -353,22 +353,22 @@ def smooth_rows(
     their own fit (they are not measurements and stay excluded); usable rows ``off_track``
     are flagged ``outlier`` and keep theirs too.  Returns the
     ``SmoothResult``, or None when the rows carry no capture times (frame indices only)."""
-    from dbtools.annotate.render import project_points, render_mask
-    from dbtools.annotate.result import EXCLUDE_FLAGS, FLAG_OUTLIER, flag_names
+    from dbtools.annotate.render import render_mask
+    from dbtools.annotate.result import FLAG_OUTLIER
     from dbtools.annotate.surface import HandSurface
     from dbtools.annotate.table import (
         ANGLE_COLUMNS,
-        CAMERA_COLUMNS,
-        COLOR_UV_COLUMNS,
-        DEPTH_UV_COLUMNS,
         WRIST_COLUMNS,
         encode_mask,
+        pose_columns,
+        row_times_s,
+        set_flags,
     )
     from dbtools.fk import forward_kinematics
 
     if len(rows) < 3:
         return None
-    t = np.array([r.get("frame_time_ns", 0) for r in rows], float) * 1e-9
+    t = row_times_s(rows)
     dt = np.diff(t)
     if not np.all(dt > 0) or float(np.median(dt)) <= 1e-3:  # frame indices, not capture times
         return None
@@ -378,21 +378,13 @@ def smooth_rows(
     res = smooth_poses(t, poses, ok, sigma=sigma)
     bad, _dev = off_track(poses, res, ok)
     for i in np.flatnonzero(bad):
-        r = rows[i]
-        r["flags"] = int(r["flags"]) | FLAG_OUTLIER
-        r["ok"] = bool((r["flags"] & EXCLUDE_FLAGS) == 0)
-        r["status"] = "ok" if r["ok"] else ",".join(flag_names(r["flags"]))
+        set_flags(rows[i], int(rows[i]["flags"]) | FLAG_OUTLIER)
     for i in np.flatnonzero(ok & ~bad & res.smoothed):
         p = res.poses[i]
         r = rows[i]
         joints = forward_kinematics(p, model)
-        r.update(zip(cols, map(float, p), strict=True))
-        r.update(zip(CAMERA_COLUMNS, map(float, joints.reshape(-1)), strict=True))
-        if np.all(joints[:, 2] > 0):
-            duv = project_points(joints, intrinsics)
-            cuv = project_points(joints, color_intrinsics or intrinsics, color_extrinsic)
-            r.update(zip(DEPTH_UV_COLUMNS, map(float, duv.reshape(-1)), strict=True))
-            r.update(zip(COLOR_UV_COLUMNS, map(float, cuv.reshape(-1)), strict=True))
+        # keypoints only for joints in front of the camera; otherwise the row keeps its own
+        r.update(pose_columns(p, joints, intrinsics, color_intrinsics, color_extrinsic))
         surf = HandSurface.from_angles(p[N_WRIST:], model)
         r["mask_png"] = encode_mask(render_mask(p, intrinsics, surf))
     return res
