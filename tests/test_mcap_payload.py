@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -140,11 +141,17 @@ def test_fsync_by_bytes_runs_in_its_own_thread(tmp_path, monkeypatch):
         for i in range(40):
             msg, rows = M.depth_image_parts(_depth(i, (120, 160)), i)
             w.write_proto(M.TOPIC_DEPTH, msg, i, i, payload=rows)
-        w.flush()
+            w.flush()  # the chunk is written (and its fsync asked for) when this returns
+            # requests made while an fsync runs are served by one more fsync (by design);
+            # waiting until the thread took this one up keeps every request its own fsync,
+            # whatever the machine's load (the deadline only bounds a broken thread)
+            deadline = time.monotonic() + 10.0
+            while w._fsync_due.is_set() and time.monotonic() < deadline:
+                time.sleep(0.001)
         during = list(calls)
     size = path.stat().st_size
     # ~1.5 MB raw (compressing to about 1 MB) at one fsync per 200 kB: several, all in the
-    # fsync thread (one may still run when the count is taken), then the one at close
+    # fsync thread (the last may not have started when the count is taken), then one at close
     assert len(during) >= 2 and set(during) == {"mcap-fsync-camera"}
     assert calls[-1] == threading.current_thread().name
     assert size > 400_000 and scan(path).ok
