@@ -1,0 +1,59 @@
+"""An --offset-ms session without gestures, and the drift prior's standard error (mutation tests)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dbtools.aligned import FLAG_INIT_MOTION
+from dbtools.handmodel import N_ANGLES
+from sync.align import aligned_table
+from sync.pipeline import sync_streams
+from sync.prior import mapping_drift_ppm
+from sync.streams import CameraStream, GloveStream
+
+
+def test_offset_override_without_gestures_gives_a_full_table():
+    """No fist-open-fist anywhere, offset given: the clock is that offset, the camera openness
+    is unknown (NaN) on every frame, and the aligned table has every frame, none in a gesture."""
+    t = np.arange(60) * 50_000_000
+    cam = CameraStream(t, np.arange(60), openness=np.full(60, 0.3))
+    glove = GloveStream(np.arange(400) * 10_000_000, np.zeros((400, N_ANGLES)))
+    r = sync_streams(cam, glove, offset_ms=12.0)
+    assert r.gestures == {}
+    assert r.clock.offset_ns == 12e6 and r.clock.drift_ppm == 0.0
+    assert np.shape(r.camera_open) == (60,) and np.isnan(r.camera_open).all()
+    table = aligned_table(cam, glove, r)
+    assert len(table) == 60
+    assert table["glove_time_ns"].tolist() == (t - 12_000_000).tolist()
+    assert not (table["flags"].to_numpy() & FLAG_INIT_MOTION).any()
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="sync.prior.mapping_drift_ppm: pinv of the uncentred ns-scale normal matrix (condition "
+    "~1e22) drops a singular value; the drift's standard error comes out about half the "
+    "least-squares one (patch: /work/coord/patches/prior-drift-se.patch)",
+)
+def test_mapping_drift_standard_error_is_the_least_squares_one():
+    """Twenty bins of 3 samples; in each the fastest sample (the bin's minimum of recv - stamp)
+    lies on 1 ms + 40 ppm with a few hundred ns of scatter, the other two 2-3 ms later. None is
+    rejected, so drift and standard error are those of the least-squares line through the 20
+    minima (np.polyfit's covariance: residual sum of squares over n - 2)."""
+    rng = np.random.default_rng(5)
+    n_bins = 20
+    span = 60e9
+    edges = np.linspace(0, span, n_bins + 1)
+    w = span / n_bins
+    stamp = np.concatenate([np.linspace(a + 0.1 * w, a + 0.9 * w, 3) for a in edges[:-1]])
+    stamp[0], stamp[-1] = 0.0, span  # the first and last bins start and end on a sample
+    fast = np.zeros(3 * n_bins, bool)  # one fast sample per bin
+    fast[np.arange(n_bins) * 3 + rng.integers(0, 3, n_bins)] = True
+    line = 1e6 + 40e-6 * stamp
+    lat = np.where(fast, rng.normal(0, 300, 3 * n_bins), rng.uniform(2e6, 3e6, 3 * n_bins))
+    d, se = mapping_drift_ppm(stamp, stamp + line + lat, n_bins=n_bins)
+    x, y = stamp[fast], (line + lat)[fast]
+    c, cov = np.polyfit(x - x[0], y, 1, cov=True)
+    assert d == pytest.approx(c[0] * 1e6, rel=1e-9)
+    assert se == pytest.approx(np.sqrt(cov[0, 0]) * 1e6, rel=1e-6)
+    assert d == pytest.approx(40.0, abs=0.1)
