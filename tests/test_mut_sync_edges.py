@@ -83,3 +83,81 @@ def test_gesture_times_exact_an_hour_into_a_session():
         "rise_s": 3601.75,
         "fall_s": 3603.75,
     }
+
+
+def _timer(fail_pair_at=()):
+    """A stand-in for event_offsets' correlation timer: a pair fit (no map given) returns an
+    increasing map at the guess; an edge timed with that map returns offset 1000 + c0 / 1e6."""
+    from types import SimpleNamespace
+
+    gesture_map = SimpleNamespace(increasing=True)
+    calls = []
+
+    def timed(c0, c1, guess, fixed):
+        calls.append((c0, c1, fixed is None))
+        if fixed is None:
+            if c0 in fail_pair_at:
+                return None
+            return SimpleNamespace(offset_ns=guess, r=0.97, map=gesture_map)
+        assert fixed is gesture_map
+        return SimpleNamespace(offset_ns=1000.0 + c0 / 1e6, r=0.98, map=fixed)
+
+    return timed, calls
+
+
+def _edges(spec):
+    """Events and spans from (edge, window index, camera start s, camera end s)."""
+    ev = [TimingEvent(0.5 * (a + b) * 1e9, 7.0, 0.9, 1.0, edge=e) for e, _, a, b in spec]
+    spans = [((a * 1e9, b * 1e9), i) for _, i, a, b in spec]
+    return ev, spans
+
+
+def test_gestures_are_an_opening_then_a_closing_in_neighbouring_windows():
+    """Rise+fall in windows 0, 1 (held 2 s): gesture 0; fall+rise (2, 3): no gesture; rise+fall
+    in windows 4, 6 (not neighbours): none; rise+fall (7, 8) held 7 s (> max_hold_s 6): none;
+    rise+fall (9, 10): gesture 1. Grouped edges are timed again with the gesture's map."""
+    from sync.refine import _time_gestures
+
+    ev, spans = _edges(
+        [
+            ("rise", 0, 1.0, 2.0),
+            ("fall", 1, 4.0, 5.0),
+            ("fall", 2, 8.0, 9.0),
+            ("rise", 3, 10.0, 11.0),
+            ("rise", 4, 14.0, 15.0),
+            ("fall", 6, 16.0, 17.0),
+            ("rise", 7, 20.0, 21.0),
+            ("fall", 8, 28.0, 29.0),
+            ("rise", 9, 32.0, 33.0),
+            ("fall", 10, 35.0, 36.0),
+        ]
+    )
+    timed, calls = _timer()
+    _time_gestures(ev, spans, timed, RefineParams())
+    assert [e.group for e in ev] == [0, 0, None, None, None, None, None, None, 1, 1]
+    assert [e.offset_ns for e in ev] == [2000, 5000, 7, 7, 7, 7, 7, 7, 33000, 36000]
+    assert [e.r for e in ev] == [0.98, 0.98] + [0.9] * 6 + [0.98, 0.98]
+    # one pair fit per gesture (over both windows), then each edge on its own window
+    assert calls == [
+        (1e9, 5e9, True), (1e9, 2e9, False), (4e9, 5e9, False),
+        (32e9, 36e9, True), (32e9, 33e9, False), (35e9, 36e9, False),
+    ]  # fmt: skip
+
+
+def test_a_failed_gesture_fit_leaves_its_edges_alone():
+    """The first rise+fall's pair fit fails: both edges stay ungrouped with their timing; the
+    next rise+fall (windows 2, 3) is gesture 0."""
+    from sync.refine import _time_gestures
+
+    ev, spans = _edges(
+        [
+            ("rise", 0, 1.0, 2.0),
+            ("fall", 1, 3.0, 4.0),
+            ("rise", 2, 6.0, 7.0),
+            ("fall", 3, 8.0, 9.0),
+        ]
+    )
+    timed, _ = _timer(fail_pair_at=(1e9,))
+    _time_gestures(ev, spans, timed, RefineParams())
+    assert [e.group for e in ev] == [None, None, 0, 0]
+    assert [e.offset_ns for e in ev] == [7, 7, 7000, 9000]

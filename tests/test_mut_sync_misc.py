@@ -57,3 +57,49 @@ def test_mapping_drift_standard_error_is_the_least_squares_one():
     assert d == pytest.approx(c[0] * 1e6, rel=1e-9)
     assert se == pytest.approx(np.sqrt(cov[0, 0]) * 1e6, rel=1e-6)
     assert d == pytest.approx(40.0, abs=0.1)
+
+
+def _glove_gesture_at(t_ns, t0_s):
+    """Glove angles: fist, except an open hand held from t0 + 1 s to t0 + 2.5 s (0.5 s moves)."""
+    from dbtools.refposes import reference_angles
+
+    s = t_ns / 1e9 - t0_s
+    w = np.clip(np.minimum(2 * (s - 0.5), 2 * (3.0 - s)), 0.0, 1.0)[:, None]
+    return (1 - w) * reference_angles("fist")[None] + w * reference_angles("open")[None]
+
+
+def test_glove_gesture_outside_the_search_windows_is_not_used():
+    """The glove's only fist-open-fist is at 20-23 s of a 40 s session, the camera sees no
+    motion: the opening gesture is searched in 0..12 s (glove 0..14 s, the largest offset
+    added) and the closing one in the last 12 s, so neither stream has one there ("both");
+    with the window moved over it, the glove's is found and only the camera lacks one."""
+    from sync.events import NoGestureError
+    from sync.streams import SyncParams
+
+    t = np.arange(800) * 50_000_000
+    cam = CameraStream(t, np.arange(800), openness=np.full(800, 0.3))
+    tg = np.arange(4000) * 10_000_000
+    glove = GloveStream(tg, _glove_gesture_at(tg.astype(float), 20.0))
+    with pytest.raises(NoGestureError) as e:
+        sync_streams(cam, glove)
+    assert e.value.stream == "both"
+    with pytest.raises(NoGestureError) as e:
+        sync_streams(cam, glove, SyncParams(window_s=(16.0, 28.0)))
+    assert e.value.stream == "camera" and "motion found only in the glove" in str(e.value)
+
+
+def test_sync_json_records_the_numeric_library_versions():
+    """sync.json's provenance names the installed numpy, scipy and pandas (the fit's numbers
+    depend on them) and the sync and aligned-schema versions."""
+    from importlib.metadata import version
+
+    from test_mut_sync_more import _plain_result
+
+    from dbtools.aligned import SCHEMA_VERSION
+    from sync.report import SYNC_VERSION, sync_summary
+    from sync.streams import SyncParams
+
+    v = sync_summary(_plain_result(), SyncParams())["versions"]
+    for pkg in ("numpy", "scipy", "pandas"):
+        assert v[pkg] == version(pkg), pkg
+    assert v["sync"] == SYNC_VERSION and v["aligned_schema"] == SCHEMA_VERSION
