@@ -161,3 +161,37 @@ def test_a_failed_gesture_fit_leaves_its_edges_alone():
     _time_gestures(ev, spans, timed, RefineParams())
     assert [e.group for e in ev] == [None, None, 0, 0]
     assert [e.offset_ns for e in ev] == [7, 7, 7000, 9000]
+
+
+def test_three_events_sigma_has_one_degree_of_freedom():
+    """Three single events, no prior: the line has one degree of freedom left, and the scatter
+    is the residual sum of squares over 1 (np.polyfit's line), above the 0.3 ms floor."""
+    c = ClockModel(1e6, -20.0, 0.0)
+    t = np.array([0.0, 10e9, 20e9])
+    y = np.array([c.offset_at(x) for x in t]) + np.array([2e6, -4e6, 2e6])
+    fit = robust_clock_fit([TimingEvent(a, b, 0.99, 1.0) for a, b in zip(t, y, strict=True)], 0.0)
+    p = np.polyfit(t * 1e-6, y, 1)
+    res = y - np.polyval(p, t * 1e-6)
+    assert fit.clock.drift_ppm == pytest.approx(p[0], rel=1e-9)
+    assert fit.sigma_ns == pytest.approx(np.sqrt(np.sum(res**2) / 1), rel=1e-9)
+
+
+def test_gesture_scatter_pools_the_half_rise_fall_differences():
+    """Four gestures (rise 1 s before, fall 1 s after each centre) on 2 ms + 100 ppm, each rise
+    +delta and each fall -delta off the line (delta 1, 2, 1, 2 ms): the unit means lie on the
+    line (no unit residual, 2 degrees of freedom), each gesture's half difference is its delta
+    once the line's own slope between the edges is removed, so the pooled scatter is
+    sqrt(2 sum delta^2 / (2 + 4)), and the line is exact."""
+    c = ClockModel(2e6, 100.0, 0.0)
+    ev = []
+    for g, (centre, delta) in enumerate(
+        zip((0.0, 20.0, 40.0, 60.0), (1e6, 2e6, 1e6, 2e6), strict=True)
+    ):
+        for side, sign, edge in ((-1.0, 1.0, "rise"), (1.0, -1.0, "fall")):
+            t = (centre + side) * 1e9
+            ev.append(TimingEvent(t, c.offset_at(t) + sign * delta, 0.99, 1.0, group=g, edge=edge))
+    fit = robust_clock_fit(ev, 30e9)
+    assert fit.n_inliers == 8
+    assert fit.clock.offset_at(0.0) == pytest.approx(2e6, abs=1e-3)
+    assert fit.clock.drift_ppm == pytest.approx(100.0, abs=1e-9)
+    assert fit.sigma_ns == pytest.approx(np.sqrt(2 * (1 + 4 + 1 + 4) * 1e12 / 6), rel=1e-9)
