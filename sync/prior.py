@@ -67,10 +67,14 @@ def mapping_drift_ppm(
         res = y - np.polyval(c, x - x[0])
         mad = np.median(np.abs(res[keep] - np.median(res[keep]))) * 1.4826 + 1e3
         keep = np.abs(res) < 3 * mad
-    a = np.vstack([x[keep] - x[0], np.ones(keep.sum())]).T
-    res = y[keep] - a @ c
-    cov = np.linalg.pinv(a.T @ a) * (res @ res) / max(keep.sum() - 2, 1)
-    return float(c[0] * 1e6), float(np.sqrt(cov[0, 0]) * 1e6)
+    xk = x[keep] - x[0]
+    if keep.sum() >= 3:  # the line of the minima the last pass kept
+        c = np.polyfit(xk, y[keep], 1)
+    res = y[keep] - np.polyval(c, xk)
+    # the slope's variance of a least-squares line: s^2 / sum (x - mean x)^2 (the normal matrix
+    # of the uncentred ns-scale design has condition ~1e22: pinv would drop a singular value)
+    var = (res @ res) / max(keep.sum() - 2, 1) / max(float(np.sum((xk - xk.mean()) ** 2)), 1e-300)
+    return float(c[0] * 1e6), float(np.sqrt(var) * 1e6)
 
 
 def mapping_prior(glove: GloveStream) -> DriftPrior | None:

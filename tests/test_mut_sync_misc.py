@@ -29,12 +29,6 @@ def test_offset_override_without_gestures_gives_a_full_table():
     assert not (table["flags"].to_numpy() & FLAG_INIT_MOTION).any()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="sync.prior.mapping_drift_ppm: pinv of the uncentred ns-scale normal matrix (condition "
-    "~1e22) drops a singular value; the drift's standard error comes out about half the "
-    "least-squares one (patch: /work/coord/patches/prior-drift-se.patch)",
-)
 def test_mapping_drift_standard_error_is_the_least_squares_one():
     """Twenty bins of 3 samples; in each the fastest sample (the bin's minimum of recv - stamp)
     lies on 1 ms + 40 ppm with a few hundred ns of scatter, the other two 2-3 ms later. None is
@@ -83,6 +77,9 @@ def test_glove_gesture_outside_the_search_windows_is_not_used():
     with pytest.raises(NoGestureError) as e:
         sync_streams(cam, glove)
     assert e.value.stream == "both"
+    where = "between 0.0 and 12.0 s of the session"  # each stream's message says where it looked
+    assert f"glove: no fist-open-fist gesture {where}" in str(e.value)
+    assert f"camera: no fist-open-fist gesture {where}" in str(e.value)
     with pytest.raises(NoGestureError) as e:
         sync_streams(cam, glove, SyncParams(window_s=(16.0, 28.0)))
     assert e.value.stream == "camera" and "motion found only in the glove" in str(e.value)
