@@ -22,9 +22,10 @@
    forearm) and beyond ``crop_mm`` from the wrist are dropped, and the model
    target keeps only the surface facing the camera;
 6. scoring: ``coverage`` (fraction of the visible model surface whose depth
-   agrees with the observed depth; model surface in front of farther depth,
-   or over no reading outside the silhouette, counts against; missing depth
-   on the hand and occlusion do not count) times ``explained_wide`` (fraction
+   agrees with the observed depth, among the surface that the depth says
+   anything about: model surface in front of farther depth, or off the
+   image, counts against; a missing reading, wherever it is, and occlusion
+   do not count, see ``depth_evidence``) times ``explained_wide`` (fraction
    of the points ahead of the wrist within ``wide_mm`` that lie within
    ``inlier_mm`` of the model); candidates of one frame are ranked
    plausible-first, then by that score weighted by the share of the frame's
@@ -104,6 +105,76 @@ def fattened_edge(d: np.ndarray, fatten_px: float, jump_mm: float) -> np.ndarray
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
     far = cv2.dilate(d.astype(np.float32), k)
     return (d > 0) & (far > d + np.float32(jump_mm))
+
+
+#: the least share of the visible model surface about which the depth must say something
+#: (agree or disagree, ``depth_evidence``) for ``coverage`` to be the agreeing share of that
+#: part alone; below it the shortfall counts as unconfirmed.  A right fit has about half its
+#: visible samples measured (the rest: the far side of the fingers, hidden by their near
+#: side, and holes); a model lying behind the hand's surface, all of it hidden, must not
+#: score 1 on the few samples that happen to agree
+MIN_EVIDENCE = 0.25
+
+
+def coverage_fraction(
+    good: np.ndarray, bad: np.ndarray, min_evidence: float = MIN_EVIDENCE
+) -> float:
+    """The share of model samples the depth confirms among those it says anything about.
+
+    Parameters
+    ----------
+    good, bad : (N,) bool over the visible model samples: confirmed by the depth, contradicted
+        by it (neither: unknown, e.g. no reading).
+    min_evidence : the denominator is at least this share of N.
+
+    Returns
+    -------
+    ``good / max(good + bad, min_evidence * N)`` in 0..1 (0 for no samples).
+    """
+    g, b = np.asarray(good, bool), np.asarray(bad, bool)
+    if g.shape != b.shape or g.ndim != 1:
+        raise ValueError(f"good and bad must be (N,) alike, got {g.shape} and {b.shape}")
+    if np.any(g & b):
+        raise ValueError("a sample cannot be both confirmed and contradicted")
+    den = max(float(g.sum() + b.sum()), float(min_evidence) * len(g))
+    return float(g.sum() / den) if den > 0 else 0.0
+
+
+def depth_evidence(z_mm: np.ndarray, obs_mm: np.ndarray, agree_mm: float) -> np.ndarray:
+    """What the observed depth says about model surface points: +1 there, -1 not there, 0 unknown.
+
+    Parameters
+    ----------
+    z_mm : (N,) depth of the model's surface points along the camera's rays, mm.
+    obs_mm : (N,) the reading at each point's pixel, mm (0 = no reading).
+    agree_mm : tolerance of the depth agreement, mm.
+
+    Returns
+    -------
+    (N,) int8: +1 where the reading lies within ``agree_mm`` of the point (the surface is
+    seen there); -1 where it lies more than ``agree_mm`` behind the point (the camera
+    sees through the place where the model puts the surface: measured free space);
+    0 where there is no reading or the reading is more than ``agree_mm`` in front (the
+    point is occluded).
+
+    A missing reading is no measurement: a stereo camera reads 0 where its matching
+    fails (occlusion shadows beside a nearer object, low-texture blobs, fingers too thin
+    for the matching window, edge dropout), a structured-light one where the pattern
+    does not come back (beyond range, dark or grazing surfaces).  Such a pixel may hold
+    the hand as well as the background, so it counts neither way; only a reading
+    behind the model is evidence against it.  Whether the model lies over nothing at
+    all is the silhouette checks' question (``quality.free_space``).
+    """
+    z = np.asarray(z_mm, dtype=np.float64)
+    obs = np.asarray(obs_mm, dtype=np.float64)
+    if z.shape != obs.shape or z.ndim != 1:
+        raise ValueError(f"z_mm and obs_mm must be (N,) alike, got {z.shape} and {obs.shape}")
+    read = obs > 0
+    diff = obs - z
+    out = np.zeros(z.shape, np.int8)
+    out[read & (np.abs(diff) < agree_mm)] = 1
+    out[read & (diff > agree_mm)] = -1
+    return out
 
 
 def _rigid_inverse(m: np.ndarray) -> np.ndarray:
@@ -516,15 +587,14 @@ class HandFitter:
             inside = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height) & (pc[:, 2] > 0)
             obs = np.zeros(len(pc))
             obs[inside] = d[v[inside], u[inside]]
-            diff = obs - pc[:, 2]
             free = free_space(sil.distance_px(uv), pc[:, 2], obs, intr, p.free_tol_mm, p.agree_mm)
-            good = (obs > 0) & (np.abs(diff) < p.agree_mm)
-            # model floats in front of farther depth, over nothing outside the silhouette, off image
-            bad = ((obs > 0) & (diff > p.agree_mm)) | ~inside | (free & ~good)
-            n = good.sum() + bad.sum()
-            coverage = float(good.sum() / n) if n else 0.0
-            n_palm = good[palm].sum() + bad[palm].sum()
-            coverage_palm = float(good[palm].sum() / n_palm) if n_palm else 0.0
+            ev = depth_evidence(pc[:, 2], obs, p.agree_mm)
+            good = inside & (ev > 0)
+            # model floats in front of farther depth, or off the image; no reading is no evidence
+            # (a stereo hole or a lost fingertip beside the silhouette is not free space)
+            bad = (inside & (ev < 0)) | ~inside
+            coverage = coverage_fraction(good, bad)
+            coverage_palm = coverage_fraction(good[palm], bad[palm])
             outside = float(np.mean(free | ~inside))
         pose = pose_from_matrix(wrist, surf.angles if angles is None else angles)
         joints = surf.joints @ wrist[:3, :3].T + wrist[:3, 3]
