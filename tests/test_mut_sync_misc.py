@@ -100,3 +100,38 @@ def test_sync_json_records_the_numeric_library_versions():
     for pkg in ("numpy", "scipy", "pandas"):
         assert v[pkg] == version(pkg), pkg
     assert v["sync"] == SYNC_VERSION and v["aligned_schema"] == SCHEMA_VERSION
+
+
+def test_offset_search_without_glove_data_reports_its_frames():
+    """A window whose glove openness is unknown everywhere: no correlation at any shift, the
+    coarse guess is returned with r NaN, and the peak still counts the camera frames it had."""
+    from sync.clockfit import fit_offset
+
+    t_cam = np.arange(30) * 33_000_000
+    s_cam = np.linspace(0.0, 1.0, 30)
+    tg = np.arange(200) * 5_000_000
+    pk = fit_offset(t_cam, s_cam, tg, np.full(200, np.nan), (0.0, 495e6), 4e6, search_ns=20e6)
+    assert pk.offset_ns == 4e6 and np.isnan(pk.r)
+    assert pk.n_frames == 16  # frames at 0, 33, ..., 495 ms
+    assert pk.second_offset_ns is None and pk.map is None
+
+
+def test_degenerate_silhouette_has_no_hull_deficit():
+    """A silhouette whose hull has no area (a line of pixels) has no deficit (NaN), not a
+    division by zero; a filled square has deficit 0."""
+    from sync.openness import _deficit
+
+    line = np.array([[[0, 0]], [[5, 0]]], np.int32)
+    assert np.isnan(_deficit(line, 0.0))
+    square = np.array([[[0, 0]], [[10, 0]], [[10, 10]], [[0, 10]]], np.int32)
+    assert _deficit(square, 100.0) == pytest.approx(0.0)
+
+
+def test_prompt_without_a_label_leaves_its_frames_unlabelled():
+    from sync.session_io import _prompt_labels
+
+    t = np.array([0, 10, 20, 30])
+    ev = [{"kind": "prompt", "t_start_ns": 0, "t_end_ns": 20}]
+    assert _prompt_labels(ev, t).tolist() == ["", "", "", ""]
+    ev.append({"kind": "prompt", "t_start_ns": 10, "t_end_ns": 40, "label": "open"})
+    assert _prompt_labels(ev, t).tolist() == ["", "open", "open", "open"]
