@@ -115,7 +115,7 @@ def _edges(spec):
 def test_gestures_are_an_opening_then_a_closing_in_neighbouring_windows():
     """Rise+fall in windows 0, 1 (held 2 s): gesture 0; fall+rise (2, 3): no gesture; rise+fall
     in windows 4, 6 (not neighbours): none; rise+fall (7, 8) held 7 s (> max_hold_s 6): none;
-    rise+fall (9, 10): gesture 1. Grouped edges are timed again with the gesture's map."""
+    rise+fall (9, 10) and (11, 12): gestures 1 and 2. Grouped edges are timed again with the gesture's map."""
     from sync.refine import _time_gestures
 
     ev, spans = _edges(
@@ -130,17 +130,20 @@ def test_gestures_are_an_opening_then_a_closing_in_neighbouring_windows():
             ("fall", 8, 28.0, 29.0),
             ("rise", 9, 32.0, 33.0),
             ("fall", 10, 35.0, 36.0),
+            ("rise", 11, 40.0, 41.0),
+            ("fall", 12, 42.0, 43.0),
         ]
     )
     timed, calls = _timer()
     _time_gestures(ev, spans, timed, RefineParams())
-    assert [e.group for e in ev] == [0, 0, None, None, None, None, None, None, 1, 1]
-    assert [e.offset_ns for e in ev] == [2000, 5000, 7, 7, 7, 7, 7, 7, 33000, 36000]
-    assert [e.r for e in ev] == [0.98, 0.98] + [0.9] * 6 + [0.98, 0.98]
+    assert [e.group for e in ev] == [0, 0, None, None, None, None, None, None, 1, 1, 2, 2]
+    assert [e.offset_ns for e in ev] == [2000, 5000, 7, 7, 7, 7, 7, 7, 33000, 36000, 41000, 43000]
+    assert [e.r for e in ev] == [0.98, 0.98] + [0.9] * 6 + [0.98] * 4
     # one pair fit per gesture (over both windows), then each edge on its own window
     assert calls == [
         (1e9, 5e9, True), (1e9, 2e9, False), (4e9, 5e9, False),
         (32e9, 36e9, True), (32e9, 33e9, False), (35e9, 36e9, False),
+        (40e9, 43e9, True), (40e9, 41e9, False), (42e9, 43e9, False),
     ]  # fmt: skip
 
 
