@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Slerp
+from test_mut_sync_more import _plain_result
 
 from dbtools.aligned import (
     ANGLE_COLUMNS,
@@ -35,7 +36,6 @@ from sync.events import (
 )
 from sync.gestures import CameraSignal, find_gesture_pair, gesture_levels
 from sync.openness import camera_features, camera_openness, glove_openness, normalise
-from sync.pipeline import SyncResult
 from sync.prior import DRIVER_PRIOR_SE_PPM, mapping_drift_ppm, mapping_prior
 from sync.resample import (
     _bracket,
@@ -57,25 +57,7 @@ def _gesture(stream, t0, scale=1e9):
 
 
 def _result(clock, gestures, period=1e8, max_gap=25e6):
-    n = 3
-    return SyncResult(
-        clock=clock,
-        origin_ns=0,
-        frame_period_ns=period,
-        gestures=gestures,
-        peaks={},
-        edge_offsets_ns=[],
-        residual_ms=None,
-        residual_openness=None,
-        confidence=None,
-        warnings=[],
-        drift_source="test",
-        mapping_drift=None,
-        camera_open=np.zeros(n),
-        camera_raw=np.zeros(n),
-        glove_open=np.zeros(n),
-        max_gap_ns=max_gap,
-    )
+    return _plain_result(clock=clock, gestures=gestures, frame_period_ns=period, max_gap_ns=max_gap)
 
 
 def _square_depth(h=60, w=80, box=(20, 40, 20, 60), z=500):
