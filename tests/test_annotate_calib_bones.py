@@ -100,7 +100,7 @@ def test_per_bone_calibration_recovers_phalanx_lengths(per_bone):
 def test_answer_does_not_depend_on_the_last_bits_of_the_start(frames, per_bone):
     """The wrists that start the calibration come from ICP, whose parallel sums differ in the
     last bits between runs: wrists moved by 1e-9 mm must give the same phalanges (the
-    iterative trust-region solver ended up to 0.18 mm apart in phalanx lengths from such starts)."""
+    iterative trust-region solver ended 0.1 mm apart in bone lengths from such starts)."""
     rng = np.random.default_rng(3)
     moved = [
         CalibrationFrame(f.points, f.wrist.copy(), f.angles, f.mask, f.index, f.depth)
@@ -111,9 +111,8 @@ def test_answer_does_not_depend_on_the_last_bits_of_the_start(frames, per_bone):
     again = calibrate_hand(
         moved, INTR, HandModel(), angle_sigma=np.deg2rad(2.0), per_bone=True, max_nfev=40
     )
-    # the phalanges (what the known answer checks, to 0.58 mm) agree to a twentieth of a mm
-    diff = _phalanx_errors(again.model) - _phalanx_errors(per_bone.model)
-    assert np.abs(diff).max() < 0.05, np.round(diff, 3)
+    diff = again.model.bone_lengths() - per_bone.model.bone_lengths()
+    assert np.abs(diff).max() < 0.01, np.round(diff, 3)
 
 
 def test_digit_calibration_cannot_split_a_digit(frames, per_bone):

@@ -521,7 +521,7 @@ class CalibrationProblem:
     def solve(self, max_nfev: int = 30):
         """``least_squares``'s result from the start model with no wrist or angle change.
 
-        With ``per_bone``, the trust-region steps are solved exactly (``tr_solver="exact"``, on the dense
+        The trust-region steps are solved exactly (``tr_solver="exact"``, on the dense
         Jacobian: a few hundred unknowns).  The iterative solver (``lsmr``, which a sparse
         Jacobian forces) searches a two-dimensional subspace per step; on this problem
         it stopped (on ``xtol``) wherever last-bit differences in the start led it: the
@@ -532,19 +532,16 @@ class CalibrationProblem:
         x0 = np.zeros(self.n_unknowns)
         x0[: self.n_x] = self.shared_of(self.start)
         x0 = np.clip(x0, -lim * 0.999, lim * 0.999)
-        if self.per_bone:  # smooth residuals: exact steps
-            jac = {"jac": self.jacobian, "tr_solver": "exact"}
-        else:  # the one-factor-per-digit estimate's whole-pixel terms, solved as they were
-            jac = {"jac_sparsity": self.sparsity(), "diff_step": 1e-3}
         return x0, least_squares(
             self.residuals,
             x0,
+            jac=self.jacobian,
             bounds=(-lim, lim),
             loss="soft_l1",
             f_scale=3.0,
             max_nfev=max_nfev,
+            tr_solver="exact",
             x_scale=self.x_scale(),
-            **jac,
         )
 
 
