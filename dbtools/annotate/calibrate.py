@@ -75,8 +75,6 @@ PRIOR_LOG_SD = (0.15, 0.25, 0.12)
 #: prior spread (log) of one bone's length around its digit's mean factor
 BONE_LOG_SD = 0.08
 _BONE_T = np.array([0.35, 0.7, 1.0])
-#: cosine (view ray, surface normal) at which a model point's depth term has its full weight
-FACING_COS = 0.25
 BONE_NAMES = ("metacarpal", "proximal", "middle", "distal")
 #: the 19 bones with a length, (digit, bone) in ``HandModel.bone_lengths`` order (the thumb
 #: has no middle phalanx)
@@ -301,10 +299,7 @@ def surface_to_depth(
     if depth is None:
         return out
     pc, nc = surface_points(surf, rm, t)
-    # facing the camera: a weight that fades to 0 at grazing view, so that a point turning
-    # away does not drop its residual in one step (a jump the solver's model cannot follow)
-    face = np.clip(-(nc * pc).sum(1) / np.linalg.norm(pc, axis=1) / FACING_COS, 0.0, 1.0)
-    vis = face > 0
+    vis = (nc * pc).sum(1) < 0
     if hidden is not None:
         vis &= ~hidden
     if not vis.any():
@@ -316,7 +311,7 @@ def surface_to_depth(
     z_obs = _bilinear(depth, uv[:, 0], uv[:, 1]) / np.maximum(wv, 1e-6)
     diff = SURFACE_CAP_MM * np.tanh((p[:, 2] - z_obs) / SURFACE_CAP_MM) * wv
     inside = np.clip(1.0 - out_mm, 0.0, 1.0)  # blend over the silhouette's first mm
-    out[vis] = face[vis] * (inside * diff + (1.0 - inside) * out_mm)
+    out[vis] = inside * diff + (1.0 - inside) * out_mm
     return out
 
 
@@ -387,14 +382,9 @@ class CalibrationProblem:
             for k, d in enumerate(self.data)
         ]
         self.prior_sd = np.array([PRIOR_LOG_SD[1]] * 5 + [PRIOR_LOG_SD[2]])
-        # the hidden points' depth residuals are 0 whatever the unknowns: left out, they cost
-        # the exact trust-region solver's factorisations nothing
-        n_surf = [N_SURFACE_POINTS if h is None else int((~h).sum()) for h in self.hidden]
         self.sizes = [
-            len(d[0]) + 15 * len(_BONE_T) + n + self.n_a
-            for d, n in zip(self.data, n_surf, strict=True)
+            len(d[0]) + 15 * len(_BONE_T) + N_SURFACE_POINTS + self.n_a for d in self.data
         ]
-        self.starts = np.concatenate([[0], np.cumsum(self.sizes)]).astype(int)
 
     @property
     def n_unknowns(self) -> int:
@@ -434,8 +424,6 @@ class CalibrationProblem:
         if self.per_bone:  # smooth terms: many frames' joint fit needs useful derivatives
             out_px = _outside_px(dt, uv, intr)
             surf_r = surface_to_depth(surf, rm, t, depth, valid, dt, intr, self.hidden[k])
-            if self.hidden[k] is not None:
-                surf_r = surf_r[~self.hidden[k]]
         else:  # the one-factor-per-digit estimate as it was: whole-pixel look-ups
             uc = np.clip(uv[:, 0], 0, intr.width - 1)
             vc = np.clip(uv[:, 1], 0, intr.height - 1)
@@ -475,29 +463,6 @@ class CalibrationProblem:
         sp[row:, :nx] = 1
         return sp
 
-    def jacobian(self, x: np.ndarray, step: float = 1e-3) -> np.ndarray:
-        """The residuals' Jacobian (dense), by forward differences of relative ``step``
-        (backward at an upper bound): one evaluation per shared unknown, and one per
-        per-frame unknown for all frames at once (a frame's residuals depend on its own)."""
-        f0 = self.residuals(x)
-        lim = self.limits()
-        jac = np.zeros((f0.size, x.size))
-        h_all = step * np.maximum(1.0, np.abs(x))
-        h_all = np.where(x + h_all > lim, -h_all, h_all)
-        nx, nw, st = self.n_x, self.n_w, self.starts
-        for i in range(nx):
-            xp = x.copy()
-            xp[i] += h_all[i]
-            jac[:, i] = (self.residuals(xp) - f0) / h_all[i]
-        for j in range(nw):
-            cols = nx + nw * np.arange(len(self.frames)) + j
-            xp = x.copy()
-            xp[cols] += h_all[cols]
-            df = self.residuals(xp) - f0
-            for k, c in enumerate(cols):
-                jac[st[k] : st[k + 1], c] = df[st[k] : st[k + 1]] / h_all[c]
-        return jac
-
     def limits(self) -> np.ndarray:
         w_lim = np.concatenate(
             [[0.2, 0.2, 0.2, 30.0, 30.0, 30.0], np.full(self.n_a, 3.0 * self.angle_sigma)]
@@ -519,15 +484,7 @@ class CalibrationProblem:
         return float(np.sqrt(np.mean(v**2))) if len(v) else float("nan")
 
     def solve(self, max_nfev: int = 30):
-        """``least_squares``'s result from the start model with no wrist or angle change.
-
-        The trust-region steps are solved exactly (``tr_solver="exact"``, on the dense
-        Jacobian: a few hundred unknowns).  The iterative solver (``lsmr``, which a sparse
-        Jacobian forces) searches a two-dimensional subspace per step; on this problem
-        it stopped (on ``xtol``) wherever last-bit differences in the start led it: the
-        same frames with wrists 1e-13 mm apart ended at costs 1 % apart and phalanx
-        lengths up to 0.1 mm apart, all above the cost that exact steps reach from every
-        one of those starts, to the same answer."""
+        """``least_squares``'s result from the start model with no wrist or angle change."""
         lim = self.limits()
         x0 = np.zeros(self.n_unknowns)
         x0[: self.n_x] = self.shared_of(self.start)
@@ -535,12 +492,12 @@ class CalibrationProblem:
         return x0, least_squares(
             self.residuals,
             x0,
-            jac=self.jacobian,
             bounds=(-lim, lim),
             loss="soft_l1",
             f_scale=3.0,
             max_nfev=max_nfev,
-            tr_solver="exact",
+            jac_sparsity=self.sparsity(),
+            diff_step=1e-3,
             x_scale=self.x_scale(),
         )
 
