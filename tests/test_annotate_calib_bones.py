@@ -63,7 +63,10 @@ def frames():
         res = fitter.fit(depth, pose[6:])
         assert res.mask is not None
         d = fitter.depth_mm(depth)
-        w = wrist_matrix(res.pose)
+        # open3d's ICP sums in threads and is not bit-reproducible (wrists ~1e-13 mm apart
+        # between runs), and the per-bone solve carries last-bit differences of its start into
+        # ~0.1 mm per phalanx; rounded, every run asks the calibration the same question
+        w = wrist_matrix(np.round(res.pose, 6))
         cloud = fitter.cloud_of(d, res.mask)
         out.append(CalibrationFrame(cloud[fitter.select(cloud, w)], w, pose[6:], res.mask, k, d))
     return out
