@@ -107,6 +107,21 @@ def fattened_edge(d: np.ndarray, fatten_px: float, jump_mm: float) -> np.ndarray
     return (d > 0) & (far > d + np.float32(jump_mm))
 
 
+def _reproducible(wrist: np.ndarray) -> np.ndarray:
+    """The ICP's wrist rounded to 1e-9 (rotation) and 1e-6 mm (translation).
+
+    open3d sums the ICP's normal equations in threads, in an order that differs between runs,
+    so the same frame's wrist differs in its last bits (~1e-13 mm); the steps after it (the
+    angle refinement, the calibration's solve) can carry such differences into answers that
+    differ by a tenth of a millimetre.  Rounded far below any physical size, the same session
+    gives the same annotations on every run.
+    """
+    out = np.array(wrist, dtype=np.float64)
+    out[:3, :3] = np.round(out[:3, :3], 9)
+    out[:3, 3] = np.round(out[:3, 3], 6)
+    return out
+
+
 #: the least share of the visible model surface about which the depth must say something
 #: (agree or disagree, ``depth_evidence``) for ``coverage`` to be the agreeing share of that
 #: part alone; below it the shortfall counts as unconfirmed.  A right fit has about half its
@@ -537,7 +552,7 @@ class HandFitter:
             res = _reg.registration_icp(src, tgt, float(dmax), _rigid_inverse(wrist), est, crit)
             if len(res.correspondence_set) < max(10, int(sel.sum()) // 4):
                 break  # too few correspondences: the point-to-plane step is ill-conditioned
-            new = _rigid_inverse(np.asarray(res.transformation))
+            new = _reproducible(_rigid_inverse(np.asarray(res.transformation)))
             if (
                 np.linalg.norm((new[:3, :3] - wrist[:3, :3]) @ centre + new[:3, 3] - wrist[:3, 3])
                 > 3.0 * dmax + 20.0
