@@ -84,24 +84,31 @@ def test_calibration_recovers_size_and_a_longer_finger(session, calibrated):
     assert HandModel.from_dict(cal.to_dict()["model"]) == cal.model
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="known defect of --calibrate digits (not the default): with the ICP's wrist made "
-    "reproducible it sees the index 0.2 % longer than the others where the subject's is 8 % "
-    "longer (1.067 vs 1.065); it passed only on some runs' last-bit ICP noise",
-)
-def test_per_digit_estimate_sees_the_larger_hand_and_the_longer_finger(session):
+@pytest.fixture(scope="module")
+def per_digit(session):
     """The fast per-digit estimate (``--calibrate digits``, open-hand frames only): it keeps
     each frame's fitted wrist, so it is less exact than the per-bone one (3-4 depth pixels
-    short per digit here), but it must still see the hand larger and the index longer."""
+    short per digit here)."""
     motion, rend, t, poses, fdirs = session
     pick = open_hand_frames(poses[:, 6:], n=6)
     samples = [(int(i), rend.render(poses[i], fdirs[i]).depth, poses[i, 6:]) for i in pick]
-    cal = calibrate_from_depth(INTR, samples, HandModel())
-    assert cal.residual_after_mm < cal.residual_before_mm
-    assert cal.factors["scale"] > 1.03
-    others = np.mean([cal.factors["digit_length"][d] for d in ("middle", "ring", "little")])
-    assert cal.factors["digit_length"]["index"] > others + 0.02
+    return calibrate_from_depth(INTR, samples, HandModel())
+
+
+def test_per_digit_estimate_sees_the_larger_hand(per_digit):
+    assert per_digit.residual_after_mm < per_digit.residual_before_mm
+    assert per_digit.factors["scale"] > 1.03
+
+
+@pytest.mark.xfail(
+    strict=False,
+    reason="known defect of --calibrate digits (not the default): it sees the index 0.2 % "
+    "longer than the others where the subject's is 8 % longer (1.067 vs 1.065) on most runs; "
+    "which runs depends on the state the process is in",
+)
+def test_per_digit_estimate_sees_the_longer_finger(per_digit):
+    others = np.mean([per_digit.factors["digit_length"][d] for d in ("middle", "ring", "little")])
+    assert per_digit.factors["digit_length"]["index"] > others + 0.02
 
 
 @pytest.mark.slow
