@@ -41,8 +41,12 @@ explained             f64    fraction of the hand points within 10 mm of the mod
 explained_wide        f64    the same for all points ahead of the wrist within 330 mm (a fit on the
                              forearm leaves the forearm's far part unexplained)
 outside               f64    fraction of the visible model surface over free space outside the
-                             segmented silhouette (``quality``)
-tip_out_mm            f64    largest distance (mm) of a model fingertip outside the silhouette
+                             segmented silhouette (a reading behind it, or deep in a no-reading
+                             area), among the surface the camera says anything about: a missing
+                             reading beside readings (a lost fingertip) is unknown; at least 75 %
+                             of the surface is counted (``quality``)
+tip_out_mm            f64    largest distance (mm) of a model fingertip over free space from the
+                             silhouette (and the unknown pixels touching it)
 n_points              int64  depth points used for the fit (ahead of the wrist, near the hand)
 init                  str    segmenter and initialisation of the chosen fit ("previous", "end0-palm+0", ...)
 fit_ms                f64    wall time of the fit

@@ -50,7 +50,12 @@ import open3d as o3d
 from scipy.spatial.transform import Rotation
 
 from dbtools.annotate.init import initial_hypotheses, palm_centre_hand
-from dbtools.annotate.quality import SilhouetteMap, free_space, tip_distances_mm
+from dbtools.annotate.quality import (
+    SilhouetteMap,
+    outside_evidence,
+    outside_fraction,
+    tip_distances_mm,
+)
 from dbtools.annotate.result import (  # noqa: F401  (re-exported: the fit's public names)
     EXCLUDE_FLAGS,
     FLAG_ALIGNED_EXCLUDED,
@@ -178,7 +183,7 @@ def depth_evidence(z_mm: np.ndarray, obs_mm: np.ndarray, agree_mm: float) -> np.
     does not come back (beyond range, dark or grazing surfaces).  Such a pixel may hold
     the hand as well as the background, so it counts neither way; only a reading
     behind the model is evidence against it.  Whether the model lies over nothing at
-    all is the silhouette checks' question (``quality.free_space``).
+    all is the silhouette checks' question (``quality.outside_evidence``).
     """
     z = np.asarray(z_mm, dtype=np.float64)
     obs = np.asarray(obs_mm, dtype=np.float64)
@@ -602,7 +607,11 @@ class HandFitter:
             inside = (u >= 0) & (u < intr.width) & (v >= 0) & (v < intr.height) & (pc[:, 2] > 0)
             obs = np.zeros(len(pc))
             obs[inside] = d[v[inside], u[inside]]
-            free = free_space(sil.distance_px(uv), pc[:, 2], obs, intr, p.free_tol_mm, p.agree_mm)
+            hole = np.zeros(len(pc))
+            hole[inside] = sil.holes(d)[v[inside], u[inside]]
+            sil_ev = outside_evidence(
+                sil.distance_px(uv), pc[:, 2], obs, hole, intr, p.free_tol_mm, p.agree_mm, p.hole_px
+            )
             ev = depth_evidence(pc[:, 2], obs, p.agree_mm)
             good = inside & (ev > 0)
             # model floats in front of farther depth, or off the image; no reading is no evidence
@@ -610,10 +619,12 @@ class HandFitter:
             bad = (inside & (ev < 0)) | ~inside
             coverage = coverage_fraction(good, bad)
             coverage_palm = coverage_fraction(good[palm], bad[palm])
-            outside = float(np.mean(free | ~inside))
+            # over the hand, or free space (a reading behind, deep in a no-reading area, off the
+            # image); a missing reading beside what the camera sees is no evidence either way
+            outside = outside_fraction(inside & (sil_ev > 0), ~inside | (sil_ev < 0))
         pose = pose_from_matrix(wrist, surf.angles if angles is None else angles)
         joints = surf.joints @ wrist[:3, :3].T + wrist[:3, 3]
-        tips = tip_distances_mm(joints, sil, intr, d, p.agree_mm)
+        tips = tip_distances_mm(joints, sil, intr, d, p.agree_mm, p.hole_px)
         exit_ahead = 0.0
         if len(border):
             exit_ahead = float(

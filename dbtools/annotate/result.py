@@ -56,9 +56,12 @@ class FitParams:
     search result whose wrist is more than ``jump_mm`` from the previous pose
     must score ``jump_margin`` better than the tracked fit (unless the tracked
     fit is implausible).  Silhouette checks (``quality``): a model point more
-    than ``free_tol_mm`` outside the silhouette over free space is ``outside``;
-    more than ``max_outside`` of the visible surface outside, or a fingertip
-    more than ``max_tip_out_mm`` outside, flags the fit ``implausible``.
+    than ``free_tol_mm`` outside the silhouette over free space (a reading
+    behind it, or deep inside a no-reading area; a missing reading beside what
+    the camera sees is unknown) is ``outside``; more than ``max_outside`` of the
+    visible surface that the camera says anything about outside (at least
+    ``quality.MIN_SILHOUETTE_EVIDENCE`` of it counted), or a fingertip more than
+    ``max_tip_out_mm`` outside over free space, flags the fit ``implausible``.
     ``wide_mm`` is the radius (from the wrist) of the points that the model
     must explain for the score (``explained_wide``), wider than ``crop_mm`` so
     that a fit sitting on the forearm leaves the forearm's far part unexplained.
@@ -90,6 +93,12 @@ class FitParams:
     min_explained: float = 0.8
     max_outside: float = 0.15
     max_tip_out_mm: float = 30.0
+    #: how deep (px of the depth image, between pixel centres) inside a no-reading area a
+    #: missing reading may hide the hand (``quality.outside_evidence``: unknown, not free
+    #: space; deeper: free): 1.5 takes the pixels that touch a reading (the edge of what a
+    #: stereo camera loses, a structured-light sensor's outline dropout); the SR305's
+    #: beyond-range background between spread fingers is only a few pixels deep
+    hole_px: float = 1.5
     min_points: int = 120
     retry_score: float = 0.6
     jump_mm: float = 60.0
