@@ -53,6 +53,7 @@ from dbtools.annotate.calibrate import (  # noqa: E402
     calibrate_from_depth,
     calibration_frames,
     factors_vs,
+    held_calibration_frames,
     open_hand_frames,
 )
 from dbtools.annotate.fit import FitParams  # noqa: E402
@@ -239,10 +240,16 @@ def run_subject(key, subject, motion, t_ns, truth, noisy, params, res, g, args, 
     )
     samples = []
     bones = args.calibration == "bones"
-    pick = calibration_frames(a_all) if bones else open_hand_frames(a_all)
-    for i in pick:
+    if args.calibration_glove == "held":
+        pick, a_pick = held_calibration_frames(
+            a_all, args.glove_sigma_deg, times_s=t_all * 1e-9, per_bone=bones
+        )
+    else:
+        pick = calibration_frames(a_all) if bones else open_hand_frames(a_all)
+        a_pick = a_all[pick]
+    for i, a in zip(pick, a_pick, strict=True):
         pose, _lab, fdir = motion.at(int(t_all[i]))
-        samples.append((int(i), srend.render(pose, fdir).depth, a_all[i]))
+        samples.append((int(i), srend.render(pose, fdir).depth, a))
     c0 = time.process_time()
     cal = calibrate_from_depth(
         srend.intrinsics,
@@ -270,6 +277,20 @@ def run_subject(key, subject, motion, t_ns, truth, noisy, params, res, g, args, 
         + " ".join(f"{v:.3f}" for v in true_f["digit_length"].values())
         + ")"
     )
+    if args.oracle:
+        res[f"{key}_true_model"] = run_config(
+            f"{g}, MISMATCHED {tag} + stereo, TRUE model",
+            sframes,
+            truth,
+            noisy,
+            params,
+            "auto",
+            model=subject.model,
+            true_model=subject.model,
+            times_s=t_ns * 1e-9,
+            evaluate=args.evaluate,
+            smooth=args.smooth,
+        )
     res[f"{key}_calibrated"] = run_config(
         f"{g}, MISMATCHED {tag} + stereo, calibrated",
         sframes,
@@ -347,6 +368,20 @@ def main() -> int:
         action="store_true",
         help="only the goal's configuration: the default-size mismatched subject, calibrated "
         "(with --mismatch-only's same-shape reference skipped too)",
+    )
+    ap.add_argument(
+        "--calibration-glove",
+        choices=("held", "single"),
+        default="held",
+        help="the calibration frames' glove angles: averaged where the hand holds a posture, "
+        "frames chosen among those (held, as annotate does), or each frame's own reading "
+        "(single, the earlier method)",
+    )
+    ap.add_argument(
+        "--oracle",
+        action="store_true",
+        help="fit the mismatched subject also with its TRUE hand model (a perfect calibration: "
+        "what the per-frame fit reaches when the calibration is not the limit)",
     )
     args = ap.parse_args()
     if args.glove_sigma_deg is None:
@@ -505,6 +540,7 @@ def main() -> int:
             "refine_set": args.refine_set,
             "calibrate_angles": args.calibrate_angles,
             "calibration": args.calibration,
+            "calibration_glove": args.calibration_glove,
             "window": args.window,
             "smooth": args.smooth,
             "noisy_glove_true_wrist_err_mean_mm": float(e_or.mean()),

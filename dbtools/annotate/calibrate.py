@@ -15,7 +15,8 @@ together with a small wrist correction per frame and, with ``angle_sigma`` > 0,
 the frame's joint angles (the glove reading as a Gaussian prior of the
 glove's stated error).
 
-What is observable, and from which frames (``calibration_frames``):
+What is observable, and from which frames (``calib_frames``: chosen where the hand holds a
+posture, with the glove's readings averaged over it):
 
 - an open, flat hand shows every finger's full length in the silhouette and
   its thickness in the depth, but not how that length divides among the
@@ -56,6 +57,12 @@ from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 from scipy.spatial.transform import Rotation
 
+from dbtools.annotate.calib_frames import (  # noqa: F401  (re-exported: where they were)
+    calibration_frames,
+    flexed_frames,
+    held_calibration_frames,
+    open_hand_frames,
+)
 from dbtools.annotate.refine import (
     N_SURFACE_POINTS,
     SURFACE_CAP_MM,
@@ -68,8 +75,6 @@ from dbtools.annotate.surface import HandSurface
 from dbtools.camera import Intrinsics
 from dbtools.handmodel import ANGLE_DOF, ANGLE_LOWER, ANGLE_UPPER, DIGITS, HandModel
 
-#: flexion angles that must be small for a frame to count as an open hand
-_FLEX = tuple(i for i, n in enumerate(ANGLE_DOF) if n.endswith("_flex") and "thumb_tm" not in n)
 #: prior spread (log) of digit length, digit radius, palm width
 PRIOR_LOG_SD = (0.15, 0.25, 0.12)
 #: prior spread (log) of one bone's length around its digit's mean factor
@@ -130,62 +135,6 @@ def bone_table(model: HandModel) -> dict:
         d: {BONE_NAMES[j]: float(lengths[k, j]) for j in range(4) if (k, j) in _SLOT}
         for k, d in enumerate(DIGITS)
     }
-
-
-def open_hand_frames(
-    angles: np.ndarray, usable: np.ndarray | None = None, max_flex_deg: float = 20.0, n: int = 10
-) -> np.ndarray:
-    """Indices of up to ``n`` frames, spread in time, whose glove flexions are all below
-    ``max_flex_deg`` (the thumb's TM joint excepted): the hand is open and flat."""
-    a = np.asarray(angles, dtype=np.float64)
-    ok = np.all(np.isfinite(a), axis=1) & np.all(np.abs(a[:, _FLEX]) < np.deg2rad(max_flex_deg), 1)
-    if usable is not None:
-        ok &= np.asarray(usable, bool)
-    idx = np.flatnonzero(ok)
-    if len(idx) <= n:
-        return idx
-    return idx[np.linspace(0, len(idx) - 1, n).round().astype(int)]
-
-
-def flexed_frames(
-    angles: np.ndarray,
-    usable: np.ndarray | None = None,
-    n: int = 10,
-    exclude: np.ndarray | None = None,
-) -> np.ndarray:
-    """Indices of up to ``n`` frames whose glove postures differ most from each other and
-    from the open hand (farthest-point sampling over the flexion angles, from the flat hand):
-    fists, half-closed hands, single fingers bent.  ``exclude``: frames already chosen."""
-    a = np.asarray(angles, dtype=np.float64)
-    ok = np.all(np.isfinite(a), axis=1)
-    if usable is not None:
-        ok &= np.asarray(usable, bool)
-    if exclude is not None:
-        ok[np.asarray(exclude, int)] = False
-    idx = np.flatnonzero(ok)
-    if len(idx) == 0 or n <= 0:
-        return np.zeros(0, int)
-    f = a[idx][:, list(_FLEX)]
-    d = np.linalg.norm(f, axis=1)  # distance to the flat hand (all flexions 0)
-    out = []
-    for _ in range(min(n, len(idx))):
-        j = int(np.argmax(d))
-        if d[j] <= 0:
-            break
-        out.append(idx[j])
-        d = np.minimum(d, np.linalg.norm(f - f[j], axis=1))
-    return np.sort(np.array(out, int))
-
-
-def calibration_frames(
-    angles: np.ndarray, usable: np.ndarray | None = None, n_open: int = 6, n_flexed: int = 10
-) -> np.ndarray:
-    """The frames a per-bone calibration uses: ``n_open`` open-hand frames (``open_hand_frames``:
-    each digit's full length) and ``n_flexed`` flexed ones (``flexed_frames``: where the
-    phalanges are told apart), sorted."""
-    op = open_hand_frames(angles, usable, n=n_open)
-    fl = flexed_frames(angles, usable, n=n_flexed, exclude=op)
-    return np.unique(np.concatenate([op, fl]).astype(int))
 
 
 def _expand_digits(x5: np.ndarray) -> np.ndarray:

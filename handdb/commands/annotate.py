@@ -203,6 +203,7 @@ def run(args) -> int:
             args.limit,
             args.glove_sigma_deg if (args.calibrate_angles or bones) else 0.0,
             bones,
+            args.glove_sigma_deg,
         )
         if calibration is not None:
             model = calibration.model
@@ -303,29 +304,44 @@ def angles_for_rows(rows, by_seq, angles):
 
 
 def _calibrate(
-    reader, aligned, angles, flags, intr, model, limit, glove_sigma_deg=0.0, per_bone=False
+    reader,
+    aligned,
+    angles,
+    flags,
+    intr,
+    model,
+    limit,
+    glove_sigma_deg=0.0,
+    per_bone=False,
+    stated_sigma_deg=4.0,
 ):
     """The subject's hand from the session's open-hand (and, ``per_bone``, flexed) frames, or
-    None when there are none."""
+    None when there are none.  Frames are chosen where the hand holds a posture, with the glove
+    readings averaged over it (``calib_frames.held_calibration_frames`` at the glove's stated
+    error ``stated_sigma_deg``)."""
     import numpy as np
 
     from dbtools import aligned as AL
-    from dbtools.annotate.calibrate import (
-        calibrate_from_depth,
-        calibration_frames,
-        open_hand_frames,
-    )
+    from dbtools.annotate.calib_frames import held_calibration_frames
+    from dbtools.annotate.calibrate import calibrate_from_depth
 
     seqs = aligned["frame_seq"].to_numpy()
     usable = (flags & AL.EXCLUDE_FLAGS) == 0
-    pick = calibration_frames(angles, usable) if per_bone else open_hand_frames(angles, usable)
-    want = {int(seqs[i]): i for i in pick}
+    a = np.where(usable[:, None], angles, np.nan)  # an excluded row breaks a held stretch
+    pick, held = held_calibration_frames(
+        a,
+        stated_sigma_deg,
+        usable,
+        aligned["frame_time_ns"].to_numpy() * 1e-9,
+        per_bone=per_bone,
+    )
+    want = {int(seqs[i]): held[k] for k, i in enumerate(pick)}
     samples = []
     for k, fr in enumerate(reader.frames(color=False)):
         if limit and k >= limit:
             break
         if int(fr.seq) in want:
-            samples.append((int(fr.seq), np.asarray(fr.depth), angles[want[int(fr.seq)]]))
+            samples.append((int(fr.seq), np.asarray(fr.depth), want[int(fr.seq)]))
     if not samples:
         return None
     cal = calibrate_from_depth(
