@@ -15,14 +15,17 @@ offset and drift from the two gestures as before the whole-session refinement); 
 whole-session / gestures-only worst error is printed per session and overall.  The stated
 uncertainty is scored across sessions: the fraction whose offset error at the reference is
 within 1, 2 and 3 of the reported sigmas (about 68 / 95 / 99.7 % when it is honest).
-``--seed S`` draws other sessions (motions, renders, clocks) than the standard set.
+``--seed S`` draws other sessions (motions, renders, clocks) than the standard set;
+``--no-hull-twin`` times the hull-area channel against the glove's fingertip extension as
+before the glove hull twin (``SyncParams.hull_twin``), for a before/after on the same sessions.
 
-    .venv/bin/python bench/bench_sync_offsets.py [--quick] [--sessions N] [--seed S]
+    .venv/bin/python bench/bench_sync_offsets.py [--quick] [--sessions N] [--seed S] [--no-hull-twin]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -49,7 +52,12 @@ def _tips(angles: np.ndarray) -> np.ndarray:
 
 
 def run_one(
-    i: int, rng: np.random.Generator, cam_cfg: SimCamera, duration: float, base: int = 0
+    i: int,
+    rng: np.random.Generator,
+    cam_cfg: SimCamera,
+    duration: float,
+    base: int = 0,
+    params: SyncParams | None = None,
 ) -> dict:
     closing = i % 5 != 4
     motion = session_motion(duration, seed=base + 100 + i, closing_init=closing)
@@ -62,7 +70,8 @@ def run_one(
     )
     cam, glove, truth = simulate_streams(motion, g, cam_cfg, seed=base + 1000 + i)
     t0 = time.perf_counter()
-    r = sync_streams(cam, glove)
+    p = params or SyncParams()
+    r = sync_streams(cam, glove, p)
     el = time.perf_counter() - t0
     table = aligned_table(cam, glove, r)
     ft = cam.t_ns.astype(np.float64)
@@ -71,7 +80,7 @@ def run_one(
     sigma = r.uncertainty_ns(ft) / 1e6
     # reference: the gestures-only clock on the same frames (openness reused, nothing re-rendered)
     cam_pre = CameraStream(cam.t_ns, cam.seq, openness=r.camera_raw, labels=cam.labels)
-    r0 = sync_streams(cam_pre, glove, SyncParams(whole_session=False))
+    r0 = sync_streams(cam_pre, glove, dataclasses.replace(p, whole_session=False))
     ref_err = (r0.clock.glove_time(ft) - truth.clock.glove_time(ft)) / 1e6
     fit = r.session_fit
     # sync alone: the motion at the true instant vs at the instant the fitted clock points to
@@ -119,7 +128,13 @@ def main() -> int:
     ap.add_argument(
         "--seed", type=int, default=None, help="draw other sessions than the standard set"
     )
+    ap.add_argument(
+        "--no-hull-twin",
+        action="store_true",
+        help="time the hull-area channel against the fingertip extension (the old rule)",
+    )
     args = ap.parse_args()
+    params = SyncParams(hull_twin=not args.no_hull_twin)
     n = args.sessions or (4 if args.quick else 20)
     cam_cfg = SimCamera(width=160, height=120) if args.quick else SimCamera(width=320, height=240)
     duration = 16.0 if args.quick else 22.0
@@ -128,7 +143,7 @@ def main() -> int:
     rows = []
     t0 = time.perf_counter()
     for i in range(n):
-        row = run_one(i, rng, cam_cfg, duration, base)
+        row = run_one(i, rng, cam_cfg, duration, base, params)
         rows.append(row)
         print(
             f"session {i:2d}: offset {row['offset_ms']:+8.2f} ms drift {row['drift_ppm']:+7.1f} ppm -> "
@@ -182,6 +197,7 @@ def main() -> int:
             "expected": "0.68 / 0.95 / 0.997, median |z| 0.67",
         },
         "seed": args.seed,
+        "hull_twin": params.hull_twin,
         "sync_tip_error_mm_mean": float(np.mean([r["sync_tip_error_mm"] for r in rows])),
         "total_tip_error_mm_mean": float(np.mean([r["total_tip_error_mm"] for r in rows])),
         "low_confidence_sessions": int(sum(r["low_confidence"] for r in rows)),
@@ -217,7 +233,11 @@ def main() -> int:
         f"(incl. glove noise, resampling): {summary['total_tip_error_mm_mean']:.2f} mm; low-confidence: "
         f"{summary['low_confidence_sessions']}; goal met: {summary['goal_met']}"
     )
-    name = "sync_offsets" + ("_quick" if args.quick else "")
+    name = (
+        "sync_offsets"
+        + ("_quick" if args.quick else "")
+        + ("_nohulltwin" if args.no_hull_twin else "")
+    )
     path = write_result(name + ("" if args.seed is None else f"_seed{args.seed}"), summary)
     print(f"wrote {path}")
     return 0

@@ -22,6 +22,12 @@ forearm), while the deficit divides two areas and so carries every edge
 pixel's depth noise and dropout; the two respond differently to sensor noise
 and to small movements off the fist-open path, so their timing errors are
 partly independent (``camera_channels``).
+
+The hull-area channel is timed against its glove-side twin, ``glove_hull_openness``: the
+convex hull of the hand model projected on the palm plane.  A hand that leaves the fist-open
+path (fingers spread or closed together, the thumb in or out, tremor) changes the camera's
+hull and the twin alike; the fingertip extension does not see it, and the fit takes what only
+one of the two signals sees for a time shift.
 """
 
 from __future__ import annotations
@@ -32,7 +38,14 @@ import cv2
 import numpy as np
 
 from dbtools.fk import forward_kinematics
-from dbtools.handmodel import N_ANGLES, N_POSE, N_WRIST, TIP_POINTS
+from dbtools.handmodel import (
+    DEFAULT_MODEL,
+    FOREARM_RADII,
+    N_ANGLES,
+    N_POSE,
+    N_WRIST,
+    TIP_POINTS,
+)
 from dbtools.refposes import reference_angles
 from dbtools.silhouette import (
     SegmentationError,
@@ -43,6 +56,7 @@ from dbtools.silhouette import (
 
 __all__ = [
     "glove_openness",
+    "glove_hull_openness",
     "camera_features",
     "camera_channels",
     "camera_openness",
@@ -82,6 +96,60 @@ def glove_openness(angles: np.ndarray) -> np.ndarray:
     if a.ndim != 2 or a.shape[1] != N_ANGLES:
         raise ValueError(f"glove angles must have shape (N, {N_ANGLES}), got {a.shape}")
     return (_extension(a) - _FIST_EXT) / (_OPEN_EXT - _FIST_EXT)
+
+
+def _hull_area(angles: np.ndarray) -> np.ndarray:
+    """Convex-hull area (mm^2) of the hand model projected on the palm plane (hand-frame x, y).
+
+    The hull of what a camera facing the palm sees of the hand: a disc of the capsule radius
+    around every joint and fingertip of the forward kinematics, the palm's outline, and the
+    wrist as wide as the forearm (the forearm below it adds about the same to every pose).
+    """
+    m = DEFAULT_MODEL
+    n = len(angles)
+    poses = np.zeros(angles.shape[:-1] + (N_POSE,))
+    poses[..., N_WRIST:] = angles
+    pts = forward_kinematics(poses, m)[..., :2].reshape(n, 5, 4, 2)
+    # radius at each of a digit's 4 points: the base radius of its segments, the tip radius last
+    r = np.concatenate([m.radii[:, :, 0], m.radii[:, 2:, 1]], axis=1)  # (5, 4)
+    ang = np.linspace(0.0, 2 * np.pi, 16, endpoint=False)
+    circ = np.stack([np.cos(ang), np.sin(ang)], 1)  # (16, 2)
+    discs = (pts[:, :, :, None, :] + r[None, :, :, None, None] * circ).reshape(n, -1, 2)
+    fr = FOREARM_RADII[0]
+    fixed = np.vstack([m.palm_points[:, :2], [[fr, 0.0], [-fr, 0.0]]]).astype(np.float32)
+    out = np.empty(n)
+    for i, d in enumerate(discs.astype(np.float32)):
+        out[i] = cv2.contourArea(cv2.convexHull(np.vstack([d, fixed])))
+    return out
+
+
+_FIST_HULL, _OPEN_HULL = (
+    float(v) for v in _hull_area(np.stack([reference_angles("fist"), reference_angles("open")]))
+)
+
+
+def glove_hull_openness(angles: np.ndarray) -> np.ndarray:
+    """Openness of glove model angles measured as the camera's hull-area channel measures it.
+
+    The convex-hull area of the hand model seen from the palm (``_hull_area``), placed on the
+    line from the reference fist (0) to the reference open hand (1).  It is the glove-side twin
+    of ``camera_channels``' hull area x depth^2: a pose off the fist-open path (fingers spread
+    or closed together, the thumb in or out) changes both alike, where the fingertip extension
+    of ``glove_openness`` does not see it, and a change the two signals see differently cannot
+    be told from a time shift (the gesture's rise and fall then disagree about the map).
+
+    Parameters
+    ----------
+    angles : (N, 21) joint angles, radians (model order ``ANGLE_DOF``).
+
+    Returns
+    -------
+    (N,) float: 0 at the reference fist, 1 at the reference open hand (not clipped).
+    """
+    a = np.asarray(angles, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != N_ANGLES:
+        raise ValueError(f"glove angles must have shape (N, {N_ANGLES}), got {a.shape}")
+    return (_hull_area(a) - _FIST_HULL) / (_OPEN_HULL - _FIST_HULL)
 
 
 def _silhouette_hull(depth: np.ndarray, tau_m: float):

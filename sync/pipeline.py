@@ -26,14 +26,14 @@ import numpy as np
 from .clockfit import ClockModel, PeakInfo, fit_offset, interp_nan
 from .events import Gesture, NoGestureError
 from .gestures import CameraSignal, find_gesture_pair, gesture_levels
-from .openness import glove_openness, normalise
+from .openness import glove_hull_openness, glove_openness, normalise
 from .prior import DriftPrior, mapping_drift_ppm, mapping_prior
 from .refine import SessionFit, refine_clock
 from .streams import CameraStream, GloveStream, SyncParams
 
 __all__ = ["SyncResult", "sync_streams", "mapping_drift_ppm", "SYNC_VERSION"]
 
-SYNC_VERSION = "2"
+SYNC_VERSION = "3"  # 3: the hull-area channel timed against the glove hull
 _HINT_START = (
     "re-record with a clear fist, open hand, fist at the start facing the camera, "
     "or pass --window START:END (seconds) where it is, or --offset-ms"
@@ -328,6 +328,7 @@ def _refine(
     p: SyncParams,
     max_gap: float,
     warnings: list[str],
+    timing: np.ndarray | None = None,
 ) -> tuple[ClockModel, str, SessionFit | None, np.ndarray | None]:
     """(clock, drift source, session fit, covariance) after the whole-session refinement.
 
@@ -349,6 +350,7 @@ def _refine(
         ],
         max_gap_ns=max_gap,
         params=p.refine,
+        glove_timing=timing,
     )
     if fit is None:
         warnings.append(
@@ -381,6 +383,7 @@ def _second_channel(
     max_gap: float,
     fit1: SessionFit,
     src1: str,
+    go_hull: np.ndarray | None = None,
 ) -> tuple[ClockModel, str, SessionFit, np.ndarray] | None:
     """The gestures and the whole-session refinement again on the hull-area channel
     (``sig.hull``), averaged with the hull-deficit fit ``fit1`` (None: no usable second channel).
@@ -400,16 +403,17 @@ def _second_channel(
     if not np.isfinite(hull_open).any():
         return None
     scratch: list[str] = []  # the first channel has already said what there is to say
+    gh = go if go_hull is None else go_hull  # the glove's own hull area times this channel
     try:
         coarse = _fit_gestures(
-            t_c, hull_open, t_g, go, sig, gestures, prior, p, max_gap, None, scratch
+            t_c, hull_open, t_g, gh, sig, gestures, prior, p, max_gap, None, scratch
         )
     except DataError:
         return None
     if not coarse.peaks:
         return None
     _clock, _src, fit2, _cov = _refine(
-        t_c, hull_open, t_g, go, gestures, coarse, prior, p, max_gap, scratch
+        t_c, hull_open, t_g, go, gestures, coarse, prior, p, max_gap, scratch, timing=gh
     )
     if fit2 is None:
         return None
@@ -450,6 +454,44 @@ def _second_channel(
         f"({fit2.n_inliers} of {len(fit2.events)} transitions, weight {1 - a:.2f})"
     )
     return clock, src, fit, cov
+
+
+def _lowpass(t_ns: np.ndarray, x: np.ndarray, sigma_ns: float, max_gap_ns: float) -> np.ndarray:
+    """``x`` (M, ...) smoothed by a Gaussian of ``sigma_ns`` in time: a local linear fit at
+    each sample, so zero phase (no lag) and no bias on a ramp where samples are missing or
+    unevenly spaced; never across a gap longer than ``max_gap_ns``."""
+    t = np.asarray(t_ns, np.float64)
+    x = np.asarray(x, np.float64)
+    col = (slice(None),) + (None,) * (x.ndim - 1)
+    seg = np.r_[0, np.cumsum(np.diff(t) > max_gap_ns)]
+    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
+    k_max = int(np.ceil(3 * sigma_ns / dt)) + 1
+    s0, s1, s2 = np.ones(len(t)), np.zeros(len(t)), np.zeros(len(t))
+    sx, stx = x.copy(), np.zeros_like(x)
+    for k in range(1, k_max + 1):
+        for i, j in ((slice(k, None), slice(None, -k)), (slice(None, -k), slice(k, None))):
+            u = (t[j] - t[i]) / sigma_ns  # neighbour j's time from sample i, in sigmas
+            w = np.exp(-0.5 * u * u) * (seg[i] == seg[j])
+            s0[i] += w
+            s1[i] += w * u
+            s2[i] += w * u * u
+            sx[i] += w[col] * x[j]
+            stx[i] += (w * u)[col] * x[j]
+    det = s0 * s2 - s1 * s1
+    ok = det > 1e-9 * s0 * s0  # a lone sample (or one neighbour) keeps the weighted mean
+    out = sx / s0[col]
+    out[ok] = ((s2[col] * sx - s1[col] * stx) / det[col])[ok]
+    return out
+
+
+def _hull_twin(t_g: np.ndarray, angles: np.ndarray, period: float, max_gap: float) -> np.ndarray:
+    """The glove's hull openness (``glove_hull_openness``) of its angles band-limited to what
+    the camera can see: a zero-phase Gaussian low-pass at the frames' Nyquist frequency
+    (-3 dB at 1 / (2 period): sigma = 0.265 period).  Glove angle noise above that frequency
+    carries no timing a frame could match; through the hull (whose vertices are single joints
+    and fingertips, where the fingertip extension averages five) it is two to three times the
+    extension's noise in the open hand."""
+    return glove_hull_openness(_lowpass(t_g, angles, 0.265 * period, max_gap))
 
 
 def _free_drift(fit: SessionFit) -> tuple[float, float] | None:
@@ -594,7 +636,17 @@ def sync_streams(
         )
         if fit is not None:
             both = _second_channel(
-                t_c, t_g, go, sig, gestures, prior, p, max_gap, fit, drift_source
+                t_c,
+                t_g,
+                go,
+                sig,
+                gestures,
+                prior,
+                p,
+                max_gap,
+                fit,
+                drift_source,
+                go_hull=_hull_twin(t_g, glove.angles, period, max_gap) if p.hull_twin else None,
             )
             if both is not None:
                 clock, drift_source, fit, cov = both

@@ -493,8 +493,13 @@ def refine_clock(
     gesture_edges: list[float] = (),
     max_gap_ns: float | None = None,
     params: RefineParams = RefineParams(),
+    glove_timing: np.ndarray | None = None,
 ) -> SessionFit | None:
     """Transitions found in the glove, timed in both streams, fitted by one robust line.
+
+    The transitions are found in ``glove_open`` (the 0 fist .. 1 open scale its thresholds
+    are on) and timed against ``glove_timing`` (M,) when given: the glove signal that
+    measures what this camera channel measures (``hmap`` maps it onto ``cam_open``).
 
     Runs twice: the second pass searches around the first pass's clock, so a drift the
     coarse clock got wrong cannot push far events to the border of their search.
@@ -509,7 +514,7 @@ def refine_clock(
             t_cam,
             cam_open,
             t_glove,
-            glove_open,
+            glove_open if glove_timing is None else glove_timing,
             windows,
             clock,
             hmap=hmap,

@@ -90,7 +90,10 @@ class SyncParams:
     the median period, at least 25 ms); ``ambiguity_warn``: runner-up / best correlation above
     which the fit is flagged low-confidence; ``min_r``: correlation below which it is flagged;
     ``whole_session``: refine offset and drift from every transition of the session
-    (``sync.refine``, thresholds in ``refine``) rather than from the gestures alone.
+    (``sync.refine``, thresholds in ``refine``) rather than from the gestures alone;
+    ``hull_twin``: time the hull-area channel against the glove's own hull area
+    (``sync.openness.glove_hull_openness`` of the angles low-passed at the frames' Nyquist
+    frequency) rather than its fingertip extension.
     """
 
     window_s: tuple[float, float] = (0.0, 12.0)
@@ -104,6 +107,7 @@ class SyncParams:
     min_r: float = 0.8
     detect: DetectParams = field(default_factory=DetectParams)
     whole_session: bool = True
+    hull_twin: bool = True
     refine: RefineParams = field(default_factory=RefineParams)
 
     def to_dict(self) -> dict:

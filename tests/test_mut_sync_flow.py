@@ -485,7 +485,7 @@ def test_sync_summary_content(synced, tmp_path):
     }
     assert d["override"] == {} and d["parameters"]["max_gap_ms_used"] == r.max_gap_ns / 1e6
     assert d["parameters"]["window_s"] == (0.0, 12.0)
-    assert d["versions"]["sync"] == "2" and d["versions"]["aligned_schema"] == 1
+    assert d["versions"]["sync"] == "3" and d["versions"]["aligned_schema"] == 1
     assert "numpy" in d["versions"]
     assert d["frames"] == len(table)
     flags = table["flags"].to_numpy()

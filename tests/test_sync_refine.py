@@ -218,7 +218,7 @@ def test_sync_json_and_png_report_uncertainty_and_residual(cycling, tmp_path):
     sr = d["session_refinement"]
     assert sr["inliers"] == r.session_fit.n_inliers and len(sr["timing_events"]) == sr["events"]
     assert sr["prior_drift_ppm"] == pytest.approx(r.mapping_drift)
-    assert d["versions"]["sync"] == "2"
+    assert d["versions"]["sync"] == "3"
     png = plot_sync(tmp_path / "sync.png", r, cam.t_ns, glove.t_ns)
     assert png.stat().st_size > 10_000
     # no covariance, no uncertainty (and no crash)
@@ -258,7 +258,9 @@ def test_two_channels_are_averaged(cycling):
     both_cam = CameraStream(
         cam_a.t_ns, cam_a.seq, openness=cam_a.openness, hull_area=1e3 * cam_b.openness + 5.0
     )
-    both = sync_streams(both_cam, glove)
+    # the synthetic hull-area channel follows the fingertip extension (like the deficit), so it
+    # is timed against it (hull_twin=False): two equally good channels, whatever their signal
+    both = sync_streams(both_cam, glove, SyncParams(hull_twin=False))
     ref = both.clock.ref_ns
     o1, o2, ob = (r.clock.offset_at(ref) / 1e6 for r in (one, late, both))
     assert o2 - o1 == pytest.approx(4.0, abs=0.5)  # the late channel alone shows the delay
@@ -291,6 +293,7 @@ def test_the_channel_whose_events_scatter_more_weighs_less(cycling):
     both = sync_streams(
         CameraStream(cam_a.t_ns, cam_a.seq, openness=cam_a.openness, hull_area=cam_b.openness),
         glove,
+        SyncParams(hull_twin=False),  # the synthetic hull channel follows the extension
     )
     ref = both.clock.ref_ns
     o1, o2, ob = (r.clock.offset_at(ref) / 1e6 for r in (one, late, both))
