@@ -5,9 +5,8 @@
 1. segmentation: the shared nearest silhouette (``dbtools.silhouette``), or a
    mask given by the caller (e.g. ``dbtools.handseg.HandExtractor``);
 2. the hand point cloud: the silhouette's pixels back-projected with the
-   intrinsics (mm), thinned to at most ``max_points`` spread evenly over the
-   hand (``thin_evenly``: exactly ``max_points`` when there are more; zero depth
-   is no reading and never becomes a point);
+   intrinsics (mm), thinned to at most ``max_points`` (zero depth is no reading
+   and never becomes a point);
 3. tracking: the previous frame's fitted pose, when given, initialises the
    ICP; when that fit scores below ``retry_score`` or is flagged (including
    ``implausible``), the initial search runs as well and the better one is
@@ -196,50 +195,6 @@ def depth_evidence(z_mm: np.ndarray, obs_mm: np.ndarray, agree_mm: float) -> np.
     out[read & (np.abs(diff) < agree_mm)] = 1
     out[read & (diff > agree_mm)] = -1
     return out
-
-
-def thin_evenly(vs: np.ndarray, us: np.ndarray, max_points: int, grid: int = 1) -> np.ndarray:
-    """Indices of at most ``max_points`` of the pixels (``vs``, ``us``) in raster order, spread
-    evenly over them; all of them when there are no more.
-
-    The pixels are first taken on the coarsest grid (rows every ``a``, columns every ``b`` cells,
-    ``a`` = ``b`` or ``b`` + 1) that still keeps at least ``max_points``, then every
-    ``n / max_points``-th of those in raster order, so exactly ``max_points`` are kept and the
-    number kept never falls as the mask grows (a grid step alone jumps: a whole step coarser
-    keeps a quarter).  The raster step thins along rows, where the grid is the finer, so the
-    spacing stays within a factor of about 1.5 of square.
-
-    Parameters
-    ----------
-    vs, us : (N,) int, row and column of each pixel, in raster order (``np.nonzero``).
-    max_points : the most pixels to keep, >= 1.
-    grid : the pixels' own grid (a mask sampled every ``grid`` pixels); the cells count in its
-        units, and pixels off that grid count in units of 1.
-
-    Returns
-    -------
-    (M,) int indices into ``vs``, increasing, M = min(N, max_points).  Deterministic.
-    """
-    vs, us = np.asarray(vs), np.asarray(us)
-    n = len(vs)
-    cap = max(1, int(max_points))
-    if n <= cap:
-        return np.arange(n)
-    k = max(1, int(grid))
-    if k > 1 and (np.any(vs % k) or np.any(us % k)):
-        k = 1
-    i, j = vs // k, us // k
-    sel = np.ones(n, bool)
-    a = b = 1
-    while True:
-        # the next grid: rows first (a = b + 1), then columns (b = a)
-        na, nb = (a + 1, b) if a == b else (a, b + 1)
-        cand = (i % na == 0) & (j % nb == 0)
-        if cand.sum() < cap:
-            break
-        sel, a, b = cand, na, nb
-    idx = np.flatnonzero(sel)
-    return idx[(np.arange(cap) * (len(idx) / cap)).astype(np.int64)]
 
 
 def _rigid_inverse(m: np.ndarray) -> np.ndarray:
@@ -550,12 +505,14 @@ class HandFitter:
         return out
 
     def _cloud(self, d: np.ndarray, m: np.ndarray, strided: bool) -> np.ndarray:
-        """Back-projected mask pixels (N, 3) mm, at most ``max_points`` of them spread evenly
-        over the mask (``thin_evenly``; the strided mask's own grid is its unit)."""
+        """Back-projected mask pixels (N, 3) mm, thinned on a pixel grid to <= max_points."""
         vs, us = np.nonzero(m)
+        n = len(vs)
         k = max(1, int(self.params.seg_stride)) if strided else 1
-        keep = thin_evenly(vs, us, self.params.max_points, k)
-        vs, us = vs[keep], us[keep]
+        if n > self.params.max_points:
+            step = k * int(np.ceil(np.sqrt(n / self.params.max_points)))
+            keep = (vs % step == 0) & (us % step == 0)
+            vs, us = vs[keep], us[keep]
         z = d[vs, us].astype(np.float64)
         return self.intrinsics.backproject(us, vs, z)
 
