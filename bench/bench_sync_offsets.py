@@ -16,8 +16,9 @@ whole-session / gestures-only worst error is printed per session and overall.  T
 uncertainty is scored across sessions: the fraction whose offset error at the reference is
 within 1, 2 and 3 of the reported sigmas (about 68 / 95 / 99.7 % when it is honest).
 ``--seed S`` draws other sessions (motions, renders, clocks) than the standard set;
-``--no-hull-twin`` times the hull-area channel against the glove's fingertip extension as
-before the glove hull twin (``SyncParams.hull_twin``), for a before/after on the same sessions.
+``--no-hull-twin`` times both channels as before the glove hull twin: against the raw
+fingertip extension (``SyncParams(hull_twin=False, glove_lowpass=False)``), for a before/after
+on the same sessions.
 
     .venv/bin/python bench/bench_sync_offsets.py [--quick] [--sessions N] [--seed S] [--no-hull-twin]
 """
@@ -131,10 +132,10 @@ def main() -> int:
     ap.add_argument(
         "--no-hull-twin",
         action="store_true",
-        help="time the hull-area channel against the fingertip extension (the old rule)",
+        help="time both channels against the raw fingertip extension (the old rule)",
     )
     args = ap.parse_args()
-    params = SyncParams(hull_twin=not args.no_hull_twin)
+    params = SyncParams(hull_twin=not args.no_hull_twin, glove_lowpass=not args.no_hull_twin)
     n = args.sessions or (4 if args.quick else 20)
     cam_cfg = SimCamera(width=160, height=120) if args.quick else SimCamera(width=320, height=240)
     duration = 16.0 if args.quick else 22.0
@@ -198,6 +199,7 @@ def main() -> int:
         },
         "seed": args.seed,
         "hull_twin": params.hull_twin,
+        "glove_lowpass": params.glove_lowpass,
         "sync_tip_error_mm_mean": float(np.mean([r["sync_tip_error_mm"] for r in rows])),
         "total_tip_error_mm_mean": float(np.mean([r["total_tip_error_mm"] for r in rows])),
         "low_confidence_sessions": int(sum(r["low_confidence"] for r in rows)),

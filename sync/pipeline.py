@@ -33,7 +33,7 @@ from .streams import CameraStream, GloveStream, SyncParams
 
 __all__ = ["SyncResult", "sync_streams", "mapping_drift_ppm", "SYNC_VERSION"]
 
-SYNC_VERSION = "3"  # 3: the hull-area channel timed against the glove hull
+SYNC_VERSION = "3"  # 3: glove hull twin, glove band-limited to the frames (timing only)
 _HINT_START = (
     "re-record with a clear fist, open hand, fist at the start facing the camera, "
     "or pass --window START:END (seconds) where it is, or --offset-ms"
@@ -484,14 +484,16 @@ def _lowpass(t_ns: np.ndarray, x: np.ndarray, sigma_ns: float, max_gap_ns: float
     return out
 
 
-def _hull_twin(t_g: np.ndarray, angles: np.ndarray, period: float, max_gap: float) -> np.ndarray:
-    """The glove's hull openness (``glove_hull_openness``) of its angles band-limited to what
-    the camera can see: a zero-phase Gaussian low-pass at the frames' Nyquist frequency
-    (-3 dB at 1 / (2 period): sigma = 0.265 period).  Glove angle noise above that frequency
-    carries no timing a frame could match; through the hull (whose vertices are single joints
-    and fingertips, where the fingertip extension averages five) it is two to three times the
-    extension's noise in the open hand."""
-    return glove_hull_openness(_lowpass(t_g, angles, 0.265 * period, max_gap))
+def _band_limit(t_g: np.ndarray, angles: np.ndarray, period: float, max_gap: float) -> np.ndarray:
+    """The glove angles low-passed at the camera frames' Nyquist frequency: a zero-phase
+    Gaussian, -3 dB at 1 / (2 period) (sigma = 0.265 period, 8.8 ms at 30 fps).
+
+    Each frame is compared with the glove interpolated at its instant; glove noise above the
+    frames' Nyquist carries no timing a frame could match, and passed through the nonlinear
+    openness it moves a gesture's fitted shift (on simulated gestures with the camera's own
+    hull model, 0.5 deg of angle noise gave up to 0.9 ms per gesture, 0.25 ms low-passed).
+    """
+    return _lowpass(t_g, angles, 0.265 * period, max_gap)
 
 
 def _free_drift(fit: SessionFit) -> tuple[float, float] | None:
@@ -618,7 +620,10 @@ def sync_streams(
     max_gap = (
         p.max_gap_ms * 1e6 if p.max_gap_ms else max(2.5 * float(np.median(np.diff(t_g))), 25e6)
     )
-    go = glove_openness(glove.angles)
+    go = glove_openness(glove.angles)  # gestures and transitions are found in this
+    # and timed against the angles band-limited to what the frames can see (``_band_limit``)
+    seen = _band_limit(t_g, glove.angles, period, max_gap) if p.glove_lowpass else glove.angles
+    gt = glove_openness(seen) if p.glove_lowpass else go
     sig = CameraSignal(cam)
     warnings: list[str] = []
     prior = mapping_prior(glove)
@@ -627,12 +632,12 @@ def sync_streams(
     refine = p.whole_session and offset_ms is None
     cam_open = _camera_scale(sig, gestures, refine)
     coarse = _fit_gestures(
-        t_c, cam_open, t_g, go, sig, gestures, prior, p, max_gap, offset_ms, warnings
+        t_c, cam_open, t_g, gt, sig, gestures, prior, p, max_gap, offset_ms, warnings
     )
     clock, drift_source, fit, cov = coarse.clock, coarse.drift_source, None, coarse.cov
     if refine and coarse.peaks:
         clock, drift_source, fit, cov = _refine(
-            t_c, cam_open, t_g, go, gestures, coarse, prior, p, max_gap, warnings
+            t_c, cam_open, t_g, go, gestures, coarse, prior, p, max_gap, warnings, timing=gt
         )
         if fit is not None:
             both = _second_channel(
@@ -646,20 +651,20 @@ def sync_streams(
                 max_gap,
                 fit,
                 drift_source,
-                go_hull=_hull_twin(t_g, glove.angles, period, max_gap) if p.hull_twin else None,
+                go_hull=glove_hull_openness(seen) if p.hull_twin else None,
             )
             if both is not None:
                 clock, drift_source, fit, cov = both
             cov = cov + np.diag([(p.refine.shared_floor_frames * period) ** 2, 0.0])
             fit.cov = cov
     edges, residual_ms = _edge_consistency(
-        t_c, cam_open, t_g, go, sig, gestures, coarse.peaks, clock, max_gap
+        t_c, cam_open, t_g, gt, sig, gestures, coarse.peaks, clock, max_gap
     )
     res_open, confidence = _judge(
         t_c,
         cam_open,
         t_g,
-        go,
+        gt,
         gestures,
         coarse.peaks,
         clock,

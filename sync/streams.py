@@ -92,8 +92,9 @@ class SyncParams:
     ``whole_session``: refine offset and drift from every transition of the session
     (``sync.refine``, thresholds in ``refine``) rather than from the gestures alone;
     ``hull_twin``: time the hull-area channel against the glove's own hull area
-    (``sync.openness.glove_hull_openness`` of the angles low-passed at the frames' Nyquist
-    frequency) rather than its fingertip extension.
+    (``sync.openness.glove_hull_openness``) rather than its fingertip extension;
+    ``glove_lowpass``: time both channels against the glove angles low-passed at the frames'
+    Nyquist frequency (zero phase; the gestures and transitions are found in the raw ones).
     """
 
     window_s: tuple[float, float] = (0.0, 12.0)
@@ -108,6 +109,7 @@ class SyncParams:
     detect: DetectParams = field(default_factory=DetectParams)
     whole_session: bool = True
     hull_twin: bool = True
+    glove_lowpass: bool = True
     refine: RefineParams = field(default_factory=RefineParams)
 
     def to_dict(self) -> dict:

@@ -160,6 +160,31 @@ def test_hull_channel_timed_with_the_glove_hull_when_the_camera_sees_the_hull():
     assert np.sqrt(np.mean(old**2)) > 1.0
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_glove_band_limited_before_its_hull(seed):
+    """0.5 deg of glove angle noise (white, 90 Hz) through the hull moves a gesture's timing:
+    with the angles low-passed at the frames' Nyquist the hull channel's edges are within
+    0.45 ms RMS and at most 0.6 of the error without (measured 0.14-0.32 vs 0.40-0.75 ms), on
+    gestures whose camera hull is the hand's own (``_hull_area`` of the true hand)."""
+    from sync.openness import _hull_area
+
+    motion = _gestures([(OPEN, 0.6)])
+    glove_cfg = SimGlove(offset_ms=-60.0, drift_ppm=90.0, angle_noise_deg=0.5)
+    cam, glove, truth = synthetic_streams(motion, glove_cfg, seed=seed)
+    a, _ = motion_angles(motion, (truth.frame_true_ns - truth.t0_ns).astype(np.float64))
+    cam = CameraStream(cam.t_ns, cam.seq, openness=cam.openness, hull_area=1e-4 * _hull_area(a))
+    rms = []
+    for lowpass in (True, False):
+        r = sync_streams(cam, glove, SyncParams(glove_lowpass=lowpass))
+        err = [
+            (e.offset_ns - truth.clock.offset_at(e.t_ns)) / 1e6
+            for e in r.session_fit.events
+            if e.channel == "hull_area"
+        ]
+        rms.append(float(np.sqrt(np.mean(np.square(err)))))
+    assert rms[0] < 0.45 and rms[0] < 0.6 * rms[1]
+
+
 @pytest.mark.xfail(
     strict=True,
     reason="defect: the palm-plane hull leaves out the forearm and perspective; on rendered "

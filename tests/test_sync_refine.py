@@ -253,14 +253,15 @@ def test_two_channels_are_averaged(cycling):
     glove_cfg = SimGlove(offset_ms=40.0, drift_ppm=50.0)
     cam_a, glove, truth = synthetic_streams(cycling, glove_cfg, seed=5)
     cam_b, _, _ = synthetic_streams(cycling, glove_cfg, seed=5, delay_windows=((0, 100, 4.0),))
-    one = sync_streams(cam_a, glove)
-    late = sync_streams(CameraStream(cam_b.t_ns, cam_b.seq, openness=cam_b.openness), glove)
+    # the synthetic hull-area channel follows the fingertip extension (like the deficit), so
+    # every channel here is timed against that one raw signal: two equally good channels
+    same = SyncParams(hull_twin=False, glove_lowpass=False)
+    one = sync_streams(cam_a, glove, same)
+    late = sync_streams(CameraStream(cam_b.t_ns, cam_b.seq, openness=cam_b.openness), glove, same)
     both_cam = CameraStream(
         cam_a.t_ns, cam_a.seq, openness=cam_a.openness, hull_area=1e3 * cam_b.openness + 5.0
     )
-    # the synthetic hull-area channel follows the fingertip extension (like the deficit), so it
-    # is timed against it (hull_twin=False): two equally good channels, whatever their signal
-    both = sync_streams(both_cam, glove, SyncParams(hull_twin=False))
+    both = sync_streams(both_cam, glove, same)
     ref = both.clock.ref_ns
     o1, o2, ob = (r.clock.offset_at(ref) / 1e6 for r in (one, late, both))
     assert o2 - o1 == pytest.approx(4.0, abs=0.5)  # the late channel alone shows the delay
@@ -288,12 +289,13 @@ def test_the_channel_whose_events_scatter_more_weighs_less(cycling):
     cam_b, _, _ = synthetic_streams(
         cycling, glove_cfg, seed=6, noise=0.04, delay_windows=((0, 100, 4.0),)
     )
-    one = sync_streams(cam_a, glove)
-    late = sync_streams(CameraStream(cam_b.t_ns, cam_b.seq, openness=cam_b.openness), glove)
+    same = SyncParams(hull_twin=False, glove_lowpass=False)  # one raw signal, as above
+    one = sync_streams(cam_a, glove, same)
+    late = sync_streams(CameraStream(cam_b.t_ns, cam_b.seq, openness=cam_b.openness), glove, same)
     both = sync_streams(
         CameraStream(cam_a.t_ns, cam_a.seq, openness=cam_a.openness, hull_area=cam_b.openness),
         glove,
-        SyncParams(hull_twin=False),  # the synthetic hull channel follows the extension
+        same,
     )
     ref = both.clock.ref_ns
     o1, o2, ob = (r.clock.offset_at(ref) / 1e6 for r in (one, late, both))
