@@ -17,7 +17,11 @@ with waisted phalanges and elliptic cross-sections) and OAK-like stereo depth
 (``capture.sim_stereo``), with the noisy glove: fitted with the default model
 (uncalibrated) and with the hand calibrated (``dbtools.annotate.calibrate``; ``--calibration
 bones``: every bone's length from open and flexed frames, ``digits``: one length per digit from
-the open-hand frames).  The bound line gives the calibrated model's error with the TRUE angles,
+the open-hand frames).  As annotate does, the calibration frames are chosen where the hand holds
+a posture and take the glove reading averaged over it, and the fits take that average too
+(``dbtools.annotate.calib_frames``; ``--calibration-glove single --glove-average off``: each
+frame's own reading, the earlier method); ``--oracle`` adds a fit with the subject's TRUE hand
+model (what a perfect calibration would give).  The bound line gives the calibrated model's error with the TRUE angles,
 on the true wrist and after the best rigid motion per frame.  Fingertip error pools the five tips of every
 frame; the ratio line divides the mismatched calibrated figures by the
 same-shape ones of this run.
@@ -49,6 +53,7 @@ from capture.sim_hand import SubjectHand  # noqa: E402
 from capture.sim_motion import session_motion  # noqa: E402
 from capture.sim_render import SensorNoise, SimRenderer  # noqa: E402
 from capture.sim_stereo import StereoNoise  # noqa: E402
+from dbtools.annotate.calib_frames import held_glove  # noqa: E402
 from dbtools.annotate.calibrate import (  # noqa: E402
     calibrate_from_depth,
     calibration_frames,
@@ -277,33 +282,23 @@ def run_subject(key, subject, motion, t_ns, truth, noisy, params, res, g, args, 
         + " ".join(f"{v:.3f}" for v in true_f["digit_length"].values())
         + ")"
     )
+    fitted = [("calibrated", "calibrated", cal.model)]
     if args.oracle:
-        res[f"{key}_true_model"] = run_config(
-            f"{g}, MISMATCHED {tag} + stereo, TRUE model",
+        fitted.insert(0, ("true_model", "TRUE model", subject.model))
+    for name, label, model in fitted:
+        res[f"{key}_{name}"] = run_config(
+            f"{g}, MISMATCHED {tag} + stereo, {label}",
             sframes,
             truth,
             noisy,
             params,
             "auto",
-            model=subject.model,
+            model=model,
             true_model=subject.model,
             times_s=t_ns * 1e-9,
             evaluate=args.evaluate,
             smooth=args.smooth,
         )
-    res[f"{key}_calibrated"] = run_config(
-        f"{g}, MISMATCHED {tag} + stereo, calibrated",
-        sframes,
-        truth,
-        noisy,
-        params,
-        "auto",
-        model=cal.model,
-        true_model=subject.model,
-        times_s=t_ns * 1e-9,
-        evaluate=args.evaluate,
-        smooth=args.smooth,
-    )
     return cal, cal_s, true_f
 
 
@@ -378,6 +373,14 @@ def main() -> int:
         "(single, the earlier method)",
     )
     ap.add_argument(
+        "--glove-average",
+        choices=("held", "off"),
+        default="held",
+        help="the mismatched subjects' fits take the glove reading averaged over the frame and "
+        "its neighbours where the hand holds a posture (held, as annotate does) or each frame's "
+        "own reading (off)",
+    )
+    ap.add_argument(
         "--oracle",
         action="store_true",
         help="fit the mismatched subject also with its TRUE hand model (a perfect calibration: "
@@ -413,6 +416,14 @@ def main() -> int:
     noisy = clip_to_limits(
         exact + np.deg2rad(args.glove_noise_deg) * rng.standard_normal(exact.shape)
     )
+    # the glove angles the mismatched subjects are fitted with: where the hand holds a posture,
+    # the mean of the frame's and its neighbours' readings (as annotate does, --glove-average)
+    fit_angles = noisy
+    if args.glove_average == "held":
+        fit_angles, held = held_glove(noisy, args.glove_sigma_deg, t_ns * 1e-9)
+        print(
+            f"glove averaged over held postures for the fit: {int(held.sum())}/{len(held)} frames"
+        )
     oracle = truth.copy()
     oracle[:, 6:] = noisy
     e_or = np.linalg.norm(forward_kinematics(oracle) - forward_kinematics(truth), axis=2).mean(1)
@@ -503,7 +514,7 @@ def main() -> int:
     for key, scale in subjects:
         subject = SubjectHand.random(args.subject_seed, scale=scale)
         cal, cal_s, true_f = run_subject(
-            key, subject, motion, t_ns, truth, noisy, refined, res, g, args, rng
+            key, subject, motion, t_ns, truth, fit_angles, refined, res, g, args, rng
         )
         calibrations[key] = {
             "subject_hand": subject.to_dict(),
@@ -541,6 +552,7 @@ def main() -> int:
             "calibrate_angles": args.calibrate_angles,
             "calibration": args.calibration,
             "calibration_glove": args.calibration_glove,
+            "glove_average": args.glove_average,
             "window": args.window,
             "smooth": args.smooth,
             "noisy_glove_true_wrist_err_mean_mm": float(e_or.mean()),

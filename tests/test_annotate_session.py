@@ -43,6 +43,9 @@ def test_annotate_session_matches_ground_truth_and_flags(session, capsys):
     assert len(table) == len(g.frame_seq) >= 20
     assert table["frame_seq"].tolist() == g.frame_seq.tolist()
     assert meta["segmenter"] == "auto" and "open3d" in meta["versions"]
+    # held postures fitted with the mean glove reading; the gap and the NaN row break stretches
+    assert meta["glove_average"] == "held"
+    assert 0 < meta["glove_held_frames"] <= len(table) - 2 * 7
     # the two injected failures are flagged, everything else fits
     assert table["flags"].iloc[GAP] & FLAG_ALIGNED_EXCLUDED
     assert table["flags"].iloc[NO_ANGLES] & FLAG_NO_ANGLES

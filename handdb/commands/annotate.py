@@ -108,6 +108,14 @@ def register(sub) -> None:
         "own fit",
     )
     p.add_argument(
+        "--glove-average",
+        choices=("held", "off"),
+        default="held",
+        help="where the hand holds a posture (the readings' scatter is what --glove-sigma-deg "
+        "makes), fit each frame with the mean glove reading of it and its three neighbours on "
+        "each side (dbtools.annotate.calib_frames.held_glove); off: each frame's own reading",
+    )
+    p.add_argument(
         "--no-mcap",
         action="store_true",
         help="do not write SESSION/annotations.mcap (the annotations as Foxglove topics)",
@@ -173,12 +181,13 @@ def run(args) -> int:
     by_seq = {int(s): i for i, s in enumerate(aligned["frame_seq"].to_numpy())}
     angles = AL.angles_of(aligned)
     flags = aligned["flags"].to_numpy()
+    fit_angles, n_held = _fit_angles(aligned, angles, flags, args)
 
     def angles_for(frame, i):
         j = by_seq.get(int(frame.seq))
         if j is None:
             return None, False
-        return angles[j], bool(flags[j] & AL.EXCLUDE_FLAGS)
+        return fit_angles[j], bool(flags[j] & AL.EXCLUDE_FLAGS)
 
     def frames(color: bool = True):
         for k, fr in enumerate(reader.frames(color=color)):
@@ -216,6 +225,11 @@ def run(args) -> int:
                 f"{calibration.residual_before_mm:.2f} -> {calibration.residual_after_mm:.2f} mm)",
                 file=sys.stderr,
             )
+    if args.glove_average == "held":
+        print(
+            f"  glove reading averaged over held postures for {n_held} of {len(angles)} frames",
+            file=sys.stderr,
+        )
     annotator = Annotator(intr, model, params, segmenter=args.segmenter)
 
     def progress(i, res):
@@ -232,6 +246,8 @@ def run(args) -> int:
         "params": asdict(params),
         "segmenter": args.segmenter,
         "smooth": args.smooth,
+        "glove_average": args.glove_average,
+        "glove_held_frames": n_held,
         "hand_scale": args.hand_scale,
         "hand_model": model.to_dict(),
         "calibration": None if calibration is None else calibration.to_dict(),
@@ -289,6 +305,26 @@ def run(args) -> int:
 
 CALIBRATION_FILE = "hand_calibration.json"
 TRUTH_FILE = "annotate_truth.json"
+
+
+def _fit_angles(aligned, angles, flags, args):
+    """The glove angles each frame is fitted with, and how many frames hold a posture: with
+    ``--glove-average held`` the mean reading over the held stretch around a frame
+    (``held_glove``; an excluded row breaks a stretch), elsewhere the frame's own reading."""
+    import numpy as np
+
+    from dbtools import aligned as AL
+    from dbtools.annotate.calib_frames import held_glove
+
+    if args.glove_average == "off":
+        return angles, 0
+    usable = (flags & AL.EXCLUDE_FLAGS) == 0
+    mean, held = held_glove(
+        np.where(usable[:, None], angles, np.nan),
+        args.glove_sigma_deg,
+        aligned["frame_time_ns"].to_numpy() * 1e-9,
+    )
+    return np.where(held[:, None], mean, angles), int(held.sum())
 
 
 def angles_for_rows(rows, by_seq, angles):
