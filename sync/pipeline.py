@@ -464,8 +464,11 @@ def _lowpass(t_ns: np.ndarray, x: np.ndarray, sigma_ns: float, max_gap_ns: float
     x = np.asarray(x, np.float64)
     col = (slice(None),) + (None,) * (x.ndim - 1)
     seg = np.r_[0, np.cumsum(np.diff(t) > max_gap_ns)]
-    dt = float(np.median(np.diff(t))) if len(t) > 1 else 1.0
-    k_max = int(np.ceil(3 * sigma_ns / dt)) + 1
+    n = len(t)
+    dt = float(np.median(np.diff(t))) if n > 1 else 0.0
+    # neighbours up to 3 sigma away, and never farther than the series reaches (one sample, or
+    # repeated stamps, would otherwise ask for millions of empty passes or divide by zero)
+    k_max = n - 1 if dt <= 0 else min(n - 1, int(np.ceil(3 * sigma_ns / dt)) + 1)
     s0, s1, s2 = np.ones(len(t)), np.zeros(len(t)), np.zeros(len(t))
     sx, stx = x.copy(), np.zeros_like(x)
     for k in range(1, k_max + 1):

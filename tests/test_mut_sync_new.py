@@ -5,6 +5,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
@@ -117,6 +119,20 @@ def test_lowpass_lone_samples_and_integer_input():
     got = _lowpass(t, x, 8e6, 40e6)
     assert np.allclose(got, _lowpass_brute(t, x, 8e6, 40e6).ravel(), atol=1e-9)
     assert got[4] == 5.0
+
+
+def test_lowpass_of_one_sample_or_repeated_stamps_returns_at_once():
+    """One sample has no neighbour: its value, without 3 sigma / 1 ns (millions) of empty
+    passes; repeated stamps (median step 0) are averaged, not divided by zero."""
+    t0 = time.process_time()
+    got = _lowpass(np.array([5e9]), np.array([[1.0, 2.0]]), 8.8e6, 40e6)
+    assert time.process_time() - t0 < 0.5
+    assert np.array_equal(got, [[1.0, 2.0]])
+    t = np.array([0.0, 0.0, 0.0, 11e6])
+    with np.errstate(all="raise"):
+        got = _lowpass(t, np.array([1.0, 2.0, 3.0, 4.0]), 8.8e6, 40e6)
+    assert np.all(np.isfinite(got))
+    assert np.allclose(got[:3], got[0]) and 1.0 < got[0] < 4.0
 
 
 def test_band_limit_sigma_is_0265_period():
