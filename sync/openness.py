@@ -76,6 +76,14 @@ _FIST_EXT = float(_extension(reference_angles("fist")[None])[0])
 _OPEN_EXT = float(_extension(reference_angles("open")[None])[0])
 
 
+def _glove_angles(angles: np.ndarray) -> np.ndarray:
+    """``angles`` as a float (N, 21) array; ValueError naming the shape otherwise."""
+    a = np.asarray(angles, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != N_ANGLES:
+        raise ValueError(f"glove angles must have shape (N, {N_ANGLES}), got {a.shape}")
+    return a
+
+
 def glove_openness(angles: np.ndarray) -> np.ndarray:
     """Openness of glove model angles: fingertip extension in the palm plane.
 
@@ -92,9 +100,7 @@ def glove_openness(angles: np.ndarray) -> np.ndarray:
     -------
     (N,) float: 0 at the reference fist, 1 at the reference open hand (not clipped).
     """
-    a = np.asarray(angles, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != N_ANGLES:
-        raise ValueError(f"glove angles must have shape (N, {N_ANGLES}), got {a.shape}")
+    a = _glove_angles(angles)
     return (_extension(a) - _FIST_EXT) / (_OPEN_EXT - _FIST_EXT)
 
 
@@ -146,9 +152,7 @@ def glove_hull_openness(angles: np.ndarray) -> np.ndarray:
     -------
     (N,) float: 0 at the reference fist, 1 at the reference open hand (not clipped).
     """
-    a = np.asarray(angles, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != N_ANGLES:
-        raise ValueError(f"glove angles must have shape (N, {N_ANGLES}), got {a.shape}")
+    a = _glove_angles(angles)
     return (_hull_area(a) - _FIST_HULL) / (_OPEN_HULL - _FIST_HULL)
 
 
