@@ -14,6 +14,14 @@ four of docs/mutation.md: ``sync/`` (all its files together), ``dbtools/sampling
 the generated mutants, for ``make mutation MUTANTS="$(...)"`` when the whole module takes longer
 than there is time for; the scores of the drawn mutants then estimate the module's score (the
 95 % interval printed with ``--sample-score MODULE N [SEED]``).
+
+``--exclude GLOB ...`` (after the other arguments) leaves the mutants matching any of the globs
+out of the draw: a stratum run whole (e.g. the functions changed since the last run) is then
+scored on its own and the sample estimates the rest.  Draws of N and of a larger N with the same
+seed agree on their first N names (up to about 1,300 of 5,000), so a sample can be run in rounds
+of growing N.
+
+    python tests/_mutation_scores.py --sample sync 200 3 --exclude 'sync.refine.x_refine_clock__*'
 """
 
 from __future__ import annotations
@@ -67,28 +75,31 @@ def _line(name: str, c: Counter) -> str:
     )
 
 
-def _mutant_names(root: Path, module: str) -> list[str]:
+def _mutant_names(root: Path, module: str, exclude: list[str] = ()) -> list[str]:
+    from fnmatch import fnmatchcase
+
     match = MODULES[module if module.endswith((".py", "/")) else module + "/"]
     names = []
     for meta in sorted(root.rglob("*.py.meta")):
         rel = meta.relative_to(root).as_posix()[: -len(".meta")]
         if match(rel):
             names += sorted(_read(meta))
-    return names
+    return [m for m in names if not any(fnmatchcase(m, g) for g in exclude)]
 
 
-def _sample(root: Path, module: str, n: int, seed: int = 0) -> list[str]:
+def _sample(root: Path, module: str, n: int, seed: int = 0, exclude: list[str] = ()) -> list[str]:
     import random
 
-    names = _mutant_names(root, module)
+    names = _mutant_names(root, module, exclude)
     return sorted(random.Random(seed).sample(names, min(n, len(names))))
 
 
-def _sample_score(root: Path, module: str, n: int, seed: int = 0) -> None:
+def _sample_score(root: Path, module: str, n: int, seed: int = 0, exclude: list[str] = ()) -> None:
     codes = {}
     for meta in root.rglob("*.py.meta"):
         codes.update(_read(meta))
-    st = Counter(status_by_exit_code[codes[m]] for m in _sample(root, module, n, seed))
+    drawn = _sample(root, module, n, seed, exclude)
+    st = Counter(status_by_exit_code[codes[m]] for m in drawn)
     done = sum(st.values()) - st["not checked"] - st["skipped"]
     k = st["killed"] + st["timeout"]
     p = k / done if done else float("nan")
@@ -102,12 +113,16 @@ def main(argv: list[str]) -> int:
     if not root.is_dir():
         print("no mutants/ folder: run `make mutation` first", file=sys.stderr)
         return 1
+    exclude: list[str] = []
+    if "--exclude" in argv:
+        at = argv.index("--exclude")
+        argv, exclude = argv[:at], argv[at + 1 :]
     seed = int(argv[3]) if len(argv) > 3 else 0
     if argv[:1] == ["--sample"]:
-        print(" ".join(_sample(root, argv[1], int(argv[2]), seed)))
+        print(" ".join(_sample(root, argv[1], int(argv[2]), seed, exclude)))
         return 0
     if argv[:1] == ["--sample-score"]:
-        _sample_score(root, argv[1], int(argv[2]), seed)
+        _sample_score(root, argv[1], int(argv[2]), seed, exclude)
         return 0
     per_file = _counts(root)
     head = f"{'module':28s} {'total':>6s} {'killed':>7s} {'survived':>8s} {'no tests':>8s} {'unrun':>8s}  score"
