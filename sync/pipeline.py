@@ -33,7 +33,8 @@ from .streams import CameraStream, GloveStream, SyncParams
 
 __all__ = ["SyncResult", "sync_streams", "mapping_drift_ppm", "SYNC_VERSION"]
 
-SYNC_VERSION = "3"  # 3: glove hull twin, glove band-limited to the frames (timing only)
+SYNC_VERSION = "4"  # 3: glove hull twin, glove band-limited to the frames (timing only);
+# 4: the drift prior from the best of several low quantiles of the clock mapping
 _HINT_START = (
     "re-record with a clear fist, open hand, fist at the start facing the camera, "
     "or pass --window START:END (seconds) where it is, or --offset-ms"
@@ -629,7 +630,7 @@ def sync_streams(
     gt = glove_openness(seen) if p.glove_lowpass else go
     sig = CameraSignal(cam)
     warnings: list[str] = []
-    prior = mapping_prior(glove)
+    prior = mapping_prior(glove, p.prior_bins, p.prior_quantiles)
 
     gestures = _find_gestures(cam, sig, t_g, go, p, offset_ms, warnings)
     refine = p.whole_session and offset_ms is None

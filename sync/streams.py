@@ -15,6 +15,7 @@ import numpy as np
 from dbtools.handmodel import N_ANGLES
 
 from .events import DetectParams
+from .prior import PRIOR_BINS, PRIOR_QUANTILES
 from .refine import RefineParams
 
 __all__ = ["CameraStream", "GloveStream", "SyncParams"]
@@ -94,7 +95,10 @@ class SyncParams:
     ``hull_twin``: time the hull-area channel against the glove's own hull area
     (``sync.openness.glove_hull_openness``) rather than its fingertip extension;
     ``glove_lowpass``: time both channels against the glove angles low-passed at the frames'
-    Nyquist frequency (zero phase; the gestures and transitions are found in the raw ones).
+    Nyquist frequency (zero phase; the gestures and transitions are found in the raw ones);
+    ``prior_bins`` / ``prior_quantiles``: the clock-mapping drift prior's time bins and the
+    quantiles of ``recv - stamp`` whose lines it chooses among (``sync.prior``; ``(0.0,)`` and
+    20 bins: the lower envelope alone, SYNC_VERSION 3).
     """
 
     window_s: tuple[float, float] = (0.0, 12.0)
@@ -110,6 +114,8 @@ class SyncParams:
     whole_session: bool = True
     hull_twin: bool = True
     glove_lowpass: bool = True
+    prior_bins: int = PRIOR_BINS
+    prior_quantiles: tuple[float, ...] = PRIOR_QUANTILES
     refine: RefineParams = field(default_factory=RefineParams)
 
     def to_dict(self) -> dict:

@@ -11,7 +11,13 @@ from dbtools.handmodel import N_ANGLES, N_POSE
 from sync.clockfit import ClockModel, OpennessMap, fit_offset, gap_mask, interp_nan
 from sync.events import DetectParams, NoGestureError, detect_gesture
 from sync.openness import normalise
-from sync.prior import DRIVER_PRIOR_SE_PPM, mapping_drift_ppm, mapping_prior
+from sync.prior import (
+    DRIVER_PRIOR_SE_PPM,
+    PRIOR_BINS,
+    PRIOR_QUANTILES,
+    mapping_drift_ppm,
+    mapping_prior,
+)
 from sync.resample import glove_flags, resample_angles
 from sync.streams import GloveStream
 from sync.truth import truth_report
@@ -132,7 +138,9 @@ def test_mapping_prior_sources():
     assert d == pytest.approx(-60.0, abs=5) and 0 < se < 10
     ang = np.zeros((len(s), N_ANGLES))
     p = mapping_prior(GloveStream(stamp, ang, recv_ns=recv))
-    assert p is not None and p.drift_ppm == pytest.approx(d) and "receive times" in p.source
+    d_q, se_q = mapping_drift_ppm(stamp, recv, PRIOR_BINS, PRIOR_QUANTILES)
+    assert p is not None and "receive times" in p.source
+    assert p.drift_ppm == pytest.approx(d_q) and p.se_ppm == pytest.approx(se_q)
     p2 = mapping_prior(GloveStream(stamp, ang, mapping_drift_ppm=12.0))
     assert p2.drift_ppm == 12.0 and p2.se_ppm == DRIVER_PRIOR_SE_PPM
     assert mapping_prior(GloveStream(stamp, ang)) is None
