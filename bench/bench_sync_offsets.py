@@ -18,9 +18,11 @@ within 1, 2 and 3 of the reported sigmas (about 68 / 95 / 99.7 % when it is hone
 ``--seed S`` draws other sessions (motions, renders, clocks) than the standard set;
 ``--no-hull-twin`` times both channels as before the glove hull twin: against the raw
 fingertip extension (``SyncParams(hull_twin=False, glove_lowpass=False)``), for a before/after
-on the same sessions.
+on the same sessions; ``--prior-envelope`` takes the clock-mapping drift prior from the lower
+envelope alone, as SYNC_VERSION 3 did (``SyncParams(prior_bins=20, prior_quantiles=(0.0,))``).
 
     .venv/bin/python bench/bench_sync_offsets.py [--quick] [--sessions N] [--seed S] [--no-hull-twin]
+        [--prior-envelope]
 """
 
 from __future__ import annotations
@@ -100,6 +102,8 @@ def run_one(
         "fit_offset_ms": r.clock.offset_ns / 1e6,
         "fit_drift_ppm": r.clock.drift_ppm,
         "drift_source": r.drift_source,
+        "prior_drift_ppm": r.mapping_drift,
+        "prior_z": (r.mapping_drift - g.drift_ppm) / r.mapping_drift_se,
         "offset_error_ms": err_ref,
         "max_mapping_error_ms": float(np.max(np.abs(map_err))),
         "gestures_only_max_mapping_error_ms": float(np.max(np.abs(ref_err))),
@@ -134,8 +138,15 @@ def main() -> int:
         action="store_true",
         help="time both channels against the raw fingertip extension (the old rule)",
     )
+    ap.add_argument(
+        "--prior-envelope",
+        action="store_true",
+        help="drift prior from the clock mapping's lower envelope alone (SYNC_VERSION 3)",
+    )
     args = ap.parse_args()
     params = SyncParams(hull_twin=not args.no_hull_twin, glove_lowpass=not args.no_hull_twin)
+    if args.prior_envelope:
+        params = dataclasses.replace(params, prior_bins=20, prior_quantiles=(0.0,))
     n = args.sessions or (4 if args.quick else 20)
     cam_cfg = SimCamera(width=160, height=120) if args.quick else SimCamera(width=320, height=240)
     duration = 16.0 if args.quick else 22.0
@@ -161,6 +172,7 @@ def main() -> int:
     mx0 = np.array([r["gestures_only_max_mapping_error_ms"] for r in rows])
     period = float(np.median([r["frame_period_ms"] for r in rows]))
     z = np.abs([r["offset_error_ms"] / r["offset_sigma_ms"] for r in rows])
+    perr = np.abs([r["prior_drift_ppm"] - r["drift_ppm"] for r in rows])
     summary = {
         "sessions": n,
         "camera": f"{cam_cfg.width}x{cam_cfg.height} @ {cam_cfg.fps:g} fps",
@@ -200,6 +212,14 @@ def main() -> int:
         "seed": args.seed,
         "hull_twin": params.hull_twin,
         "glove_lowpass": params.glove_lowpass,
+        "prior_bins": params.prior_bins,
+        "prior_quantiles": list(params.prior_quantiles),
+        "drift_prior_abs_error_ppm": {
+            "median": float(np.median(perr)),
+            "p95": float(np.percentile(perr, 95)),
+            "max": float(perr.max()),
+            "median_abs_z": float(np.median(np.abs([r["prior_z"] for r in rows]))),
+        },
         "sync_tip_error_mm_mean": float(np.mean([r["sync_tip_error_mm"] for r in rows])),
         "total_tip_error_mm_mean": float(np.mean([r["total_tip_error_mm"] for r in rows])),
         "low_confidence_sessions": int(sum(r["low_confidence"] for r in rows)),
@@ -235,10 +255,16 @@ def main() -> int:
         f"(incl. glove noise, resampling): {summary['total_tip_error_mm_mean']:.2f} mm; low-confidence: "
         f"{summary['low_confidence_sessions']}; goal met: {summary['goal_met']}"
     )
+    pr = summary["drift_prior_abs_error_ppm"]
+    print(
+        f"drift prior |error|: median {pr['median']:.1f} ppm, p95 {pr['p95']:.1f}, max {pr['max']:.1f}, "
+        f"median |z| {pr['median_abs_z']:.2f}"
+    )
     name = (
         "sync_offsets"
         + ("_quick" if args.quick else "")
         + ("_nohulltwin" if args.no_hull_twin else "")
+        + ("_envelope" if args.prior_envelope else "")
     )
     path = write_result(name + ("" if args.seed is None else f"_seed{args.seed}"), summary)
     print(f"wrote {path}")
