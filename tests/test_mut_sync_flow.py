@@ -23,6 +23,7 @@ from sync.clockfit import ClockModel, PeakInfo
 from sync.events import NoGestureError
 from sync.openness import glove_openness
 from sync.pipeline import (
+    SYNC_VERSION,
     SyncResult,
     _coarse_offset,
     _free_drift,
@@ -485,7 +486,7 @@ def test_sync_summary_content(synced, tmp_path):
     }
     assert d["override"] == {} and d["parameters"]["max_gap_ms_used"] == r.max_gap_ns / 1e6
     assert d["parameters"]["window_s"] == (0.0, 12.0)
-    assert d["versions"]["sync"] == "3" and d["versions"]["aligned_schema"] == 1
+    assert d["versions"]["sync"] == SYNC_VERSION and d["versions"]["aligned_schema"] == 1
     assert "numpy" in d["versions"]
     assert d["frames"] == len(table)
     flags = table["flags"].to_numpy()
@@ -788,6 +789,9 @@ def test_plot_shows_both_alignments_and_the_residual(synced, tmp_path, monkeypat
     assert band[:, 1].max() == pytest.approx(u.max()) and band[:, 1].min() == pytest.approx(
         -u.max()
     )
+    # the band spans the frames, on the same time axis as the events
+    assert band[:, 0].min() == pytest.approx((cam.t_ns[0] - o) / 1e9)
+    assert band[:, 0].max() == pytest.approx((cam.t_ns[-1] - o) / 1e9)
     labels = [t.get_text() for t in res_ax.get_legend().get_texts()]
     assert labels[:2] == ["+-2 sigma mapping", "transition (inlier)"]
     conf = f"{r.confidence:.2f}"

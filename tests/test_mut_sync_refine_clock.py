@@ -13,7 +13,7 @@ from capture.sim_motion import Keyframe, render_keyframes
 from dbtools.refposes import reference_angles
 from sync.openness import glove_openness
 from sync.pipeline import sync_streams
-from sync.refine import RefineParams, refine_clock, transition_windows
+from sync.refine import RefineParams, event_offsets, refine_clock, transition_windows
 from sync.simulate import SimGlove
 from sync.streams import SyncParams
 
@@ -103,3 +103,21 @@ def test_a_failed_second_pass_keeps_the_first(session):
     assert len(fit.events) == len(transition_windows(tg, go))
     # a first pass from that clock (what the second pass was) finds no fit
     assert refine_clock(tc, co, tg, go, fit.clock, hmap=hmap, prior=prior) is None
+
+
+def test_a_window_the_camera_sees_little_of_gives_no_event(session):
+    """The correlation does not see the amplitude: a camera that follows every transition at
+    0.4 of its fist-open scale still times each at r >= 0.95, but a window counts only if the
+    camera spans ``min_camera_span`` (0.5) of its scale there."""
+    tc, co, tg, go, coarse, hmap, _ = session
+    win = transition_windows(tg, go)
+
+    def events(scale, span=0.5):
+        c = 0.5 + scale * (np.asarray(co) - 0.5)
+        p = RefineParams(min_camera_span=span)
+        return event_offsets(tc, c, tg, go, win, coarse, hmap=hmap, params=p)
+
+    assert len(events(1.0)) == len(win)
+    assert len(events(0.6)) == len(win)
+    assert events(0.4) == []
+    assert len(events(0.4, span=0.3)) == len(win)
