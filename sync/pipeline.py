@@ -33,8 +33,9 @@ from .streams import CameraStream, GloveStream, SyncParams
 
 __all__ = ["SyncResult", "sync_streams", "mapping_drift_ppm", "SYNC_VERSION"]
 
-SYNC_VERSION = "4"  # 3: glove hull twin, glove band-limited to the frames (timing only);
-# 4: the drift prior from the best of several low quantiles of the clock mapping
+SYNC_VERSION = "5"  # 3: glove hull twin, glove band-limited to the frames (timing only);
+# 4: the drift prior from the best of several low quantiles of the clock mapping;
+# 5: each timing unit weighted by its own timing error from the signal, no shared floor
 _HINT_START = (
     "re-record with a clear fist, open hand, fist at the start facing the camera, "
     "or pass --window START:END (seconds) where it is, or --offset-ms"

@@ -73,7 +73,15 @@ class RefineParams:
     gesture whose rise and fall disagree by more than this is rejected whole;
     ``shared_floor_frames``: the timing error (in camera frames) that every event of a session
     shares and so none of them shows (the silhouette's openness and the glove's follow the
-    fingers a little differently; the clock fit never knows the offset better than this).
+    fingers a little differently; the clock fit never knows the offset better than this; 0:
+    none, SYNC_VERSION 3 had 1/80, which covered the per-gesture error its unit scatter could not
+    see and which ``signal_se`` now states; over 89 simulated two-gesture sessions the two
+    gestures' errors were uncorrelated, -0.01);
+    ``signal_se``: each unit's standard error is its own timing error from the signal
+    (``TimingEvent.se_ns``: the frames' scatter about the map over the slope of the map's
+    prediction, ``_timing_se``; a gesture's two edges count once, the mean of their variances:
+    they share the map fitted to both and their errors, 0.95 correlated on simulated sessions),
+    rather than one scatter for all units from their spread about the line.
     """
 
     low: float = 0.3
@@ -93,7 +101,8 @@ class RefineParams:
     own_map: bool = True
     max_hold_s: float = 6.0
     max_split_ms: float = 20.0
-    shared_floor_frames: float = 1 / 80
+    shared_floor_frames: float = 0.0
+    signal_se: bool = True
 
 
 @dataclass
@@ -109,6 +118,7 @@ class TimingEvent:
     channel: str = "hull_deficit"  # the camera signal it was timed in
     group: int | None = None  # the gesture (rise + fall) it belongs to; None: an edge on its own
     edge: str = ""  # "rise" (opening) or "fall" (closing), "" if unknown
+    se_ns: float = float("nan")  # its timing error from the signal (``_timing_se``), ns
 
 
 @dataclass
@@ -239,6 +249,9 @@ def event_offsets(
             return None  # optimum on the border: the true shift is not inside the search
         return pk
 
+    def se_of(span: tuple[float, float], offset_ns: float, h: OpennessMap) -> float:
+        return _timing_se(tc, co, tg, go, span, offset_ns, coarse.drift_ppm, h, max_gap_ns)
+
     events = []
     spans = []  # (camera span, window index, direction) of each event
     for i, (w0, w1, change) in enumerate(windows):
@@ -258,10 +271,11 @@ def event_offsets(
         gq = interp_nan(tg, go, q)
         level = float(np.sqrt(np.nanmean((co[sel] - h(gq)) ** 2)))
         edge = _direction(tg, go, w0, w1)
-        events.append(TimingEvent(centre, pk.offset_ns, pk.r, change, level, edge=edge))
+        se = se_of((c0, c1), pk.offset_ns, hmap)
+        events.append(TimingEvent(centre, pk.offset_ns, pk.r, change, level, edge=edge, se_ns=se))
         spans.append(((c0, c1), i))
     if params.own_map:
-        _time_gestures(events, spans, timed, params)
+        _time_gestures(events, spans, timed, params, se_of)
     return events
 
 
@@ -274,7 +288,45 @@ def _direction(t: np.ndarray, s: np.ndarray, w0: float, w1: float) -> str:
     return "rise" if float(np.mean(v[-k:])) > float(np.mean(v[:k])) else "fall"
 
 
-def _time_gestures(events: list[TimingEvent], spans: list, timed, params: RefineParams) -> None:
+def _timing_se(
+    t_cam: np.ndarray,
+    cam_open: np.ndarray,
+    t_glove: np.ndarray,
+    glove_open: np.ndarray,
+    span: tuple[float, float],
+    offset_ns: float,
+    drift_ppm: float,
+    h: OpennessMap,
+    max_gap_ns: float | None,
+) -> float:
+    """The standard error (ns) of the shift fitted in camera ``span``: the least-squares timing
+    error of a known waveform in white noise, ``s / sqrt(sum (dp/dt - mean)^2)``, where ``p`` is
+    the prediction ``a h(g(t)) + b`` the correlation compares the frames with, ``s`` the frames'
+    RMS residual about it (3 parameters: shift, gain, level) and ``dp/dt`` its slope at each
+    frame.  NaN when fewer than 8 frames or no slope."""
+    c0, c1 = span
+    sel = (t_cam >= c0) & (t_cam <= c1) & np.isfinite(cam_open)
+    t, c = t_cam[sel], cam_open[sel]
+    clock = ClockModel(offset_ns, drift_ppm, 0.5 * (c0 + c1))
+    q = clock.glove_time(t)
+    dq = 2e6
+    f, f1, f2 = (h(interp_nan(t_glove, glove_open, q + d, max_gap_ns)) for d in (0.0, -dq, dq))
+    ok = np.isfinite(f) & np.isfinite(f1) & np.isfinite(f2)
+    if ok.sum() < 8:
+        return float("nan")
+    a = np.stack([f[ok], np.ones(int(ok.sum()))], 1)
+    coef, *_ = np.linalg.lstsq(a, c[ok], rcond=None)
+    res = c[ok] - a @ coef
+    slope = coef[0] * (f1[ok] - f2[ok]) / (2 * dq)  # d prediction / d shift (per ns)
+    ss = float(np.sum((slope - slope.mean()) ** 2))
+    if not ss > 0:
+        return float("nan")
+    return float(np.sqrt(np.sum(res**2) / (ok.sum() - 3) / ss))
+
+
+def _time_gestures(
+    events: list[TimingEvent], spans: list, timed, params: RefineParams, se_of=None
+) -> None:
     """Each opening directly followed by a closing (windows next to each other, the open hand
     held at most ``max_hold_s``) is one gesture: its openness map is fitted over both edges at
     the shift where they agree, and each edge is timed again with that map (in place).  The
@@ -298,8 +350,10 @@ def _time_gestures(events: list[TimingEvent], spans: list, timed, params: Refine
         if pk is not None and pk.map is not None and pk.map.increasing:
             edges = [timed(sp[0], sp[1], pk.offset_ns, pk.map) for sp in (sa, sb)]
             if all(e is not None for e in edges):
-                for ev, e in zip((a, b), edges, strict=True):  # offsets at the edges' centres
+                for ev, e, sp in zip((a, b), edges, (sa, sb), strict=True):  # at their centres
                     ev.offset_ns, ev.r, ev.group = e.offset_ns, e.r, group
+                    if se_of is not None:  # each edge with the gesture's map held fixed
+                        ev.se_ns = se_of(sp, e.offset_ns, pk.map)
                 group += 1
                 k += 2
                 continue
@@ -386,7 +440,10 @@ def robust_clock_fit(
     one side, or on opposite sides, neither pull it nor inflate the scatter they are judged
     by), then against the least-squares line of the units kept, iterated.
 
-    The unit scatter ``sigma_ns`` is a random effect per unit: the residual RMS of the unit
+    With ``params.signal_se`` (and every kept unit's ``se_ns`` known) each unit is weighted by
+    its own timing error from the signal (a gesture's edges count once: the mean of their
+    variances), never below ``floor_ms``; ``sigma_ns`` is then the median of those.  Otherwise
+    the unit scatter ``sigma_ns`` is a random effect per unit: the residual RMS of the unit
     means over their degrees of freedom, pooled with each gesture's half rise-fall difference
     (which measures the same per-edge error the mean of two edges carries), never below
     ``floor_ms``; so a one-gesture session is not granted the agreement of its two edges as
@@ -445,8 +502,16 @@ def robust_clock_fit(
     xe = (t - ref_ns) * 1e-6
     ev_res = y - (sol[0] + sol[1] * xe)  # each edge's: the line's slope within a gesture removed
     sigma = _unit_sigma(ev_res, units, keep, uy - (sol[0] + sol[1] * x), prior is not None, floor)
+    # each unit's own timing error from the signal: a gesture's edges share the map fitted to
+    # both, so their errors are one (the mean of their variances, no averaging credit)
+    use = np.array([np.sqrt(np.mean([events[i].se_ns ** 2 for i in u])) for u in units])
+    signal = params.signal_se and bool(np.all(np.isfinite(use[keep])))
     try:
-        sol, cov = line(keep, sigma, prior)
+        if signal:
+            sol, cov = _weighted_line(x[keep], uy[keep], np.maximum(use[keep], floor), prior)
+            sigma = float(np.median(np.maximum(use[keep], floor)))
+        else:
+            sol, cov = line(keep, sigma, prior)
     except np.linalg.LinAlgError:
         return None
     for k, u in zip(keep, units, strict=True):

@@ -218,7 +218,7 @@ def test_sync_json_and_png_report_uncertainty_and_residual(cycling, tmp_path):
     sr = d["session_refinement"]
     assert sr["inliers"] == r.session_fit.n_inliers and len(sr["timing_events"]) == sr["events"]
     assert sr["prior_drift_ppm"] == pytest.approx(r.mapping_drift)
-    assert d["versions"]["sync"] == "3"
+    assert d["versions"]["sync"] == "5"
     png = plot_sync(tmp_path / "sync.png", r, cam.t_ns, glove.t_ns)
     assert png.stat().st_size > 10_000
     # no covariance, no uncertainty (and no crash)
