@@ -18,11 +18,13 @@ within 1, 2 and 3 of the reported sigmas (about 68 / 95 / 99.7 % when it is hone
 ``--seed S`` draws other sessions (motions, renders, clocks) than the standard set;
 ``--no-hull-twin`` times both channels as before the glove hull twin: against the raw
 fingertip extension (``SyncParams(hull_twin=False, glove_lowpass=False)``), for a before/after
-on the same sessions; ``--prior-envelope`` takes the clock-mapping drift prior from the lower
-envelope alone, as SYNC_VERSION 3 did (``SyncParams(prior_bins=20, prior_quantiles=(0.0,))``).
+on the same sessions; ``--v3`` runs SYNC_VERSION 3's drift prior (the clock mapping's lower
+envelope alone: ``prior_bins=20, prior_quantiles=(0.0,)``) and its uncertainty (one unit scatter
+for all units and a shared floor of 1/80 frame: ``RefineParams(signal_se=False,
+shared_floor_frames=1/80)``) on the same sessions.
 
     .venv/bin/python bench/bench_sync_offsets.py [--quick] [--sessions N] [--seed S] [--no-hull-twin]
-        [--prior-envelope]
+        [--v3]
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ from dbtools.fk import forward_kinematics  # noqa: E402
 from dbtools.handmodel import N_POSE, N_WRIST, TIP_POINTS  # noqa: E402
 from sync.align import aligned_table  # noqa: E402
 from sync.pipeline import sync_streams  # noqa: E402
+from sync.refine import RefineParams  # noqa: E402
 from sync.simulate import SimCamera, SimGlove, motion_angles, simulate_streams  # noqa: E402
 from sync.streams import CameraStream, SyncParams  # noqa: E402
 
@@ -139,14 +142,19 @@ def main() -> int:
         help="time both channels against the raw fingertip extension (the old rule)",
     )
     ap.add_argument(
-        "--prior-envelope",
+        "--v3",
         action="store_true",
-        help="drift prior from the clock mapping's lower envelope alone (SYNC_VERSION 3)",
+        help="SYNC_VERSION 3's drift prior (lower envelope) and uncertainty (unit scatter, floor)",
     )
     args = ap.parse_args()
     params = SyncParams(hull_twin=not args.no_hull_twin, glove_lowpass=not args.no_hull_twin)
-    if args.prior_envelope:
-        params = dataclasses.replace(params, prior_bins=20, prior_quantiles=(0.0,))
+    if args.v3:
+        params = dataclasses.replace(
+            params,
+            prior_bins=20,
+            prior_quantiles=(0.0,),
+            refine=RefineParams(signal_se=False, shared_floor_frames=1 / 80),
+        )
     n = args.sessions or (4 if args.quick else 20)
     cam_cfg = SimCamera(width=160, height=120) if args.quick else SimCamera(width=320, height=240)
     duration = 16.0 if args.quick else 22.0
@@ -264,7 +272,7 @@ def main() -> int:
         "sync_offsets"
         + ("_quick" if args.quick else "")
         + ("_nohulltwin" if args.no_hull_twin else "")
-        + ("_envelope" if args.prior_envelope else "")
+        + ("_v3" if args.v3 else "")
     )
     path = write_result(name + ("" if args.seed is None else f"_seed{args.seed}"), summary)
     print(f"wrote {path}")
