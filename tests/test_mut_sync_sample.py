@@ -16,7 +16,7 @@ from sync.openness import camera_channels, camera_features, glove_openness
 from sync.pipeline import sync_streams
 from sync.refine import RefineParams, transition_windows
 from sync.simulate import SimGlove, motion_angles
-from sync.streams import CameraStream, SyncParams
+from sync.streams import CameraStream, GloveStream, SyncParams
 
 
 def _two_blocks() -> np.ndarray:
@@ -89,12 +89,11 @@ def test_camera_stream_messages():
     assert len(CameraStream(t, seq, openness=np.zeros(4), hull_area=np.ones(4)).hull_area) == 4
 
 
-@pytest.fixture(scope="module")
-def four_gestures():
-    """Camera and glove streams of four fist-open-fist gestures 2.5 s apart (11 s, all of them
-    inside the opening gesture's search window of 0-12 s), with the truth."""
+def _four_motion():
+    """Four fist-open-fist gestures 2.5 s apart (11 s, all of them inside the opening
+    gesture's search window of 0-12 s)."""
     fist, open_ = reference_angles("fist"), reference_angles("open")
-    motion = render_keyframes(
+    return render_keyframes(
         [Keyframe(0.0, fist, "init_fist1", hold=0.8)]
         + [
             Keyframe(0.8 + 2.5 * k + d, a, lab, hold=0.8)
@@ -103,7 +102,12 @@ def four_gestures():
         ],
         seed=2,
     )
-    return synthetic_streams(motion, SimGlove(offset_ms=15.0, drift_ppm=40.0))
+
+
+@pytest.fixture(scope="module")
+def four_gestures():
+    """Camera and glove streams of ``_four_motion``, with the truth."""
+    return synthetic_streams(_four_motion(), SimGlove(offset_ms=15.0, drift_ppm=40.0))
 
 
 def test_opening_gesture_is_the_first_in_its_window(four_gestures):
@@ -128,3 +132,52 @@ def test_shared_timing_floor_is_added_to_the_offset_variance(four_gestures):
     d = big.mapping_cov - r.mapping_cov
     assert d[0, 0] == pytest.approx(want, rel=1e-9)
     assert d[0, 1] == d[1, 0] == 0.0 and d[1, 1] == 0.0
+
+
+def test_residual_openness_is_reported(four_gestures):
+    """The gestures' camera-vs-mapped-glove RMS: finite, about the camera noise (0.004 on a
+    0.1..0.45 scale: 0.011), not None."""
+    cam, glove, _ = four_gestures
+    r = sync_streams(cam, glove, SyncParams(whole_session=False))
+    assert r.residual_openness is not None
+    assert 0.005 < r.residual_openness < 0.05
+
+
+def test_camera_stream_stores_int64_stamps_and_sequence_numbers():
+    t = np.arange(3, dtype=np.uint32) * 33
+    s = CameraStream(t, np.array([7, 8, 9], np.uint16), openness=np.zeros(3))
+    assert s.t_ns.dtype == np.int64 and s.seq.dtype == np.int64
+    assert int(s.seq[0] - 8) == -1  # no unsigned wrap below 0
+
+
+def test_sync_streams_passes_max_gap_to_the_refinement(four_gestures):
+    """A 250 ms glove outage over the first half of the second opening: the whole-session
+    events keep the offsets they have without the outage (the frames in it are left out),
+    where a glove line interpolated across it would move the second gesture by ~7 ms."""
+    cam, glove, _ = four_gestures
+    full = sync_streams(cam, glove)
+    tg = glove.t_ns.astype(np.float64)
+    w0, w1, _ = transition_windows(glove.t_ns, glove_openness(glove.angles))[2]
+    keep = ~((tg > 0.5 * (w0 + w1) - 0.25e9) & (tg < 0.5 * (w0 + w1)))
+    cut = GloveStream(glove.t_ns[keep], glove.angles[keep], recv_ns=glove.recv_ns[keep])
+    r = sync_streams(cam, cut)
+    ref = {round(e.t_ns / 1e8): e.offset_ns for e in full.session_fit.events}
+    got = {round(e.t_ns / 1e8): e.offset_ns for e in r.session_fit.events}
+    assert len(got) >= 6 and set(got) <= set(ref)
+    assert max(abs(v - ref[k]) for k, v in got.items()) < 0.5e6
+
+
+def test_glove_band_limit_reaches_the_first_channel():
+    """With glove angle noise, low-passing the glove (``glove_lowpass``) changes the timing of
+    the hull-deficit channel's events, not only the hull-area channel's."""
+    cam, glove, _ = synthetic_streams(
+        _four_motion(), SimGlove(offset_ms=15.0, drift_ppm=40.0, angle_noise_deg=0.5)
+    )
+
+    def deficit_offsets(lowpass):
+        r = sync_streams(cam, glove, SyncParams(glove_lowpass=lowpass))
+        return [e.offset_ns for e in r.session_fit.events if e.channel == "hull_deficit"]
+
+    a, b = deficit_offsets(True), deficit_offsets(False)
+    assert len(a) == len(b) >= 6
+    assert np.abs(np.subtract(a, b)).max() > 0.05e6
