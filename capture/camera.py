@@ -193,8 +193,10 @@ class RenderedCamera(CameraSource):
         )
 
     def info(self) -> dict[str, str]:
+        from capture.sim_stereo import StereoNoise
+
         c = self.cfg
-        return {
+        out = {
             "source": "sim",
             "model": "handdb SimRenderer",
             "fps": str(c.fps),
@@ -204,7 +206,17 @@ class RenderedCamera(CameraSource):
             "jitter_ns": str(c.jitter_ns),
             "device_clock_offset_ns": str(c.device_clock_offset_ns),
             "seed": str(c.seed),
+            "depth": "simulated",
         }
+        if c.stereo is not None:  # what annotate needs of the matcher (dbtools.annotate.sensor)
+            st = StereoNoise.from_dict(c.stereo)
+            out |= {
+                "depth": "stereo",
+                "stereo_width": str(st.stereo_width),
+                "stereo_fatten_px": str(st.fatten_px),
+                "stereo_baseline_mm": str(st.baseline_mm),
+            }
+        return out
 
     def read(self, timeout_s: float = 1.0) -> CameraFrame | None:
         if self._renderer is None:

@@ -73,6 +73,34 @@ def intrinsics_from_calibration(calib, socket, width: int, height: int) -> Intri
     return Intrinsics(width, height, K[0, 0], K[1, 1], K[0, 2], K[1, 2], tuple(dist))
 
 
+#: the stereo matcher's census window, set explicitly (the preset's AUTO picks by resolution):
+#: the edge fattening it causes, about half its width at the mono resolution, is what
+#: annotate takes out of the hand (``stereo_info``, ``dbtools.annotate.sensor``)
+CENSUS_KERNEL = (7, 7)
+
+
+def set_census_kernel(dai, config) -> None:
+    """Set ``CENSUS_KERNEL`` on a ``StereoDepthConfig`` (e.g. ``stereo.initialConfig``)."""
+    w, h = CENSUS_KERNEL
+    config.censusTransform.kernelSize = getattr(
+        dai.StereoDepthConfig.CensusTransform.KernelSize, f"KERNEL_{w}x{h}"
+    )
+
+
+def stereo_info(cfg: OakConfig, baseline_mm: float, mono_fx: float) -> dict[str, str]:
+    """The camera-info keys annotate reads about the depth's matcher (``dbtools.annotate.sensor``):
+    stereo depth, matched at the mono resolution (focal length ``mono_fx`` px) with
+    ``CENSUS_KERNEL``."""
+    return {
+        "depth": "stereo",
+        "stereo_width": str(int(cfg.mono_width)),
+        "stereo_fx": f"{mono_fx:.3f}",
+        "stereo_census_kernel": "x".join(map(str, CENSUS_KERNEL)),
+        "stereo_fatten_px": str(CENSUS_KERNEL[0] // 2),
+        "stereo_baseline_mm": f"{baseline_mm:.2f}",
+    }
+
+
 def build_pipeline(dai, pipeline, cfg: OakConfig, platform):
     """Create the v3 nodes on ``pipeline`` and return the Sync output queue."""
     fps = float(cfg.fps)
@@ -81,6 +109,7 @@ def build_pipeline(dai, pipeline, cfg: OakConfig, platform):
     right = pipeline.create(dai.node.Camera).build(dai.CameraBoardSocket.CAM_C)
     stereo = pipeline.create(dai.node.StereoDepth)
     stereo.setDefaultProfilePreset(getattr(dai.node.StereoDepth.PresetMode, cfg.preset))
+    set_census_kernel(dai, stereo.initialConfig)
     stereo.setLeftRightCheck(True)
     if cfg.extended_disparity:
         stereo.setExtendedDisparity(True)  # close range: a hand 0.3-1 m away
@@ -163,7 +192,13 @@ class OakCamera(CameraSource):
                 "depthai": dai.__version__,
                 "fps": str(self.cfg.fps),
                 "size": f"{self.cfg.width}x{self.cfg.height}",
-            }
+            } | stereo_info(
+                self.cfg,
+                10.0 * float(calib.getBaselineDistance()),  # cm -> mm
+                intrinsics_from_calibration(
+                    calib, dai.CameraBoardSocket.CAM_B, self.cfg.mono_width, self.cfg.mono_height
+                ).fx,
+            )
             self._pipeline.start()
         except RuntimeError as e:
             raise DeviceError(

@@ -292,6 +292,15 @@ class SessionReader:
     def metadata(self, path: Path) -> dict[str, dict[str, str]]:
         return {r.name: r.metadata for r in iter_records(path) if isinstance(r, Metadata)}
 
+    def camera_info(self) -> dict[str, str]:
+        """The camera's ``info()`` as its daemon recorded it (the ``camera`` metadata record
+        of the first camera file that has one; {} when none has)."""
+        for path in self.device_files("camera"):
+            info = self.metadata(path).get("camera")
+            if info:
+                return dict(info)
+        return {}
+
     def ground_truth(self) -> GroundTruth:
         """Truth of a simulated session (DataError if the session is not simulated)."""
         gt = self.manifest.get("ground_truth")
