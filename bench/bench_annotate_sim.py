@@ -40,6 +40,7 @@ import cv2  # noqa: E402
 cv2.setNumThreads(1)  # one core: OpenCV has its own thread pool
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -65,6 +66,7 @@ from dbtools.annotate.fit import FitParams  # noqa: E402
 from dbtools.annotate.outliers import outlier_frames  # noqa: E402
 from dbtools.annotate.refine import ALL_ANGLES, DEFAULT_REFINE  # noqa: E402
 from dbtools.annotate.runner import Annotator  # noqa: E402
+from dbtools.annotate.sensor import edge_fatten_px  # noqa: E402
 from dbtools.annotate.temporal import smooth_poses  # noqa: E402
 from dbtools.fk import forward_kinematics  # noqa: E402
 from dbtools.handmodel import TIP_POINTS, HandModel, clip_to_limits  # noqa: E402
@@ -218,7 +220,11 @@ def calibration_bound(model, true_model, truth):
 def run_subject(key, subject, motion, t_ns, truth, noisy, params, res, g, args, rng):
     """Render the motion with ``subject``'s hand and stereo depth; fit with the default model
     and with the hand calibrated from the open-hand frames.  Adds two entries to ``res``."""
-    srend = SimRenderer(seed=args.seed, hand=subject, stereo=StereoNoise())
+    stereo = StereoNoise()
+    srend = SimRenderer(seed=args.seed, hand=subject, stereo=stereo)
+    if args.edge_fatten == "sensor":  # what annotate reads from the recording's camera info
+        fat = edge_fatten_px(stereo.fatten_px, stereo.stereo_width, srend.intrinsics.width)
+        params = dataclasses.replace(params, edge_fatten_px=fat)
     sframes = []
     for t in t_ns:
         pose, _lab, fdir = motion.at(int(t))
@@ -260,6 +266,7 @@ def run_subject(key, subject, motion, t_ns, truth, noisy, params, res, g, args, 
         srend.intrinsics,
         samples,
         HandModel(),
+        params=FitParams(edge_fatten_px=params.edge_fatten_px),
         glove_sigma_deg=args.glove_sigma_deg if (args.calibrate_angles or bones) else 0.0,
         per_bone=bones,
     )
@@ -379,6 +386,14 @@ def main() -> int:
         help="the mismatched subjects' fits take the glove reading averaged over the frame and "
         "its neighbours where the hand holds a posture (held, as annotate does) or each frame's "
         "own reading (off)",
+    )
+    ap.add_argument(
+        "--edge-fatten",
+        choices=("sensor", "off"),
+        default="off",
+        help="the stereo depth's edge fattening, known from the sensor (what annotate "
+        "--edge-fatten-px auto reads from the camera info), is taken out of the hand's pixels "
+        "in the calibration and the fits (sensor), or not (off, annotate's default)",
     )
     ap.add_argument(
         "--oracle",
@@ -553,6 +568,7 @@ def main() -> int:
             "calibration": args.calibration,
             "calibration_glove": args.calibration_glove,
             "glove_average": args.glove_average,
+            "edge_fatten": args.edge_fatten,
             "window": args.window,
             "smooth": args.smooth,
             "noisy_glove_true_wrist_err_mean_mm": float(e_or.mean()),

@@ -17,6 +17,7 @@ from capture.session import SessionReader
 from dbtools.annotate.fit import FLAG_ALIGNED_EXCLUDED, FLAG_NO_ANGLES
 from dbtools.annotate.table import camera_positions, decode_mask, read_annotations, usable
 from dbtools.database import Database
+from dbtools.errors import UserError
 from dbtools.fk import forward_kinematics
 from handdb.cli import main
 
@@ -46,6 +47,19 @@ def test_annotate_session_matches_ground_truth_and_flags(session, capsys):
     # held postures fitted with the mean glove reading; the gap and the NaN row break stretches
     assert meta["glove_average"] == "held"
     assert 0 < meta["glove_held_frames"] <= len(table) - 2 * 7
+    # no edge fattening taken out by default; auto reads the recording's camera info, which
+    # says its depth is not stereo
+    assert meta["edge_fatten"]["px"] == 0.0
+    from handdb.commands.annotate import _edge_fatten
+
+    reader = SessionReader(session)
+    assert reader.camera_info()["depth"] == "simulated"
+    intr = next(iter(reader.frames(color=False))).intrinsics
+    px, why = _edge_fatten("auto", reader, intr)
+    assert px == 0.0 and "simulated" in why
+    assert _edge_fatten("2.5", reader, intr)[0] == 2.5
+    with pytest.raises(UserError, match="--edge-fatten-px"):
+        _edge_fatten("wide", reader, intr)
     # the two injected failures are flagged, everything else fits
     assert table["flags"].iloc[GAP] & FLAG_ALIGNED_EXCLUDED
     assert table["flags"].iloc[NO_ANGLES] & FLAG_NO_ANGLES

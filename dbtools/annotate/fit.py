@@ -103,13 +103,43 @@ def fattened_edge(d: np.ndarray, fatten_px: float, jump_mm: float) -> np.ndarray
     surface, so the nearer side bleeds about half the window into the farther side:
     these pixels carry the hand's depth where the background is.  Dropping them from
     the hand undoes that (the hand's own edge pixels see only fattened, near pixels
-    within the radius and stay); missing readings (0) are not a farther surface."""
+    within the radius and stay).  A missing reading is not a farther surface: the band
+    on the hand's left, which borders the occlusion shadow, stays (filling the shadow with
+    the reading left of it, as a rectified pair would explain it, also takes lost
+    fingertips for shadow and shortened the simulated subjects' fingers)."""
     r = int(round(fatten_px))
     if r < 1:
         return np.zeros(d.shape, bool)
     k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
     far = cv2.dilate(d.astype(np.float32), k)
     return (d > 0) & (far > d + np.float32(jump_mm))
+
+
+def background_band(
+    d: np.ndarray, band: np.ndarray, fatten_px: float, hand: np.ndarray
+) -> np.ndarray:
+    """The part of a fattened ``band`` (``fattened_edge``) bled onto a surface beyond the
+    ``hand`` (H, W bool: the hand's pixels; beyond = deeper than 40 mm past its 99th depth
+    percentile): the background, where a model part is outside the hand.  The rest of the
+    band borders a farther part of the hand itself (a finger before the palm) and is still
+    hand, though not evidence of its depth."""
+    r = int(round(fatten_px))
+    z = d[hand & (d > 0)]
+    if r < 1 or not band.any() or not len(z):
+        return np.zeros(d.shape, bool)
+    z_max = np.float32(np.percentile(z, 99) + 40.0)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    return band & (cv2.dilate(d.astype(np.float32), k) > z_max)
+
+
+def split_fattened(d: np.ndarray, m: np.ndarray, p) -> tuple[np.ndarray, np.ndarray]:
+    """``(points' mask, silhouette)`` of a hand mask ``m`` on depth ``d`` with ``FitParams``
+    ``p``: the depth points leave out the whole fattened band, the silhouette only the band
+    over the background (``background_band``)."""
+    if p.edge_fatten_px <= 0:
+        return m, m
+    band = fattened_edge(d, p.edge_fatten_px, p.edge_jump_mm) & m
+    return m & ~band, m & ~background_band(d, band, p.edge_fatten_px, m)
 
 
 def _reproducible(wrist: np.ndarray) -> np.ndarray:
@@ -277,9 +307,7 @@ class HandFitter:
             m, sil = self._silhouette(d, mask)
         except SegmentationError as e:
             return FitResult.failed(FLAG_NO_HAND, f"no hand: {e}")
-        m = m & (d > 0)
-        if p.edge_fatten_px > 0:
-            m = m & ~fattened_edge(d, p.edge_fatten_px, p.edge_jump_mm)
+        m, m_sil = split_fattened(d, m & (d > 0), p)
         cloud = self._cloud(d, m, strided=mask is None)
         tm["segment"] = (time.perf_counter() - t0) * 1e3
         if len(cloud) < p.min_points:
@@ -309,7 +337,7 @@ class HandFitter:
             pose = refine_angles(
                 best.pose,
                 cloud[sel],
-                m,
+                m_sil,
                 intr,
                 self.model,
                 p.refine,
@@ -332,7 +360,7 @@ class HandFitter:
             if rank(r, ref) >= rank(best, ref, -0.02) and not (r.flags & ~best.flags):
                 best = r
             tm["refine"] = (time.perf_counter() - t2) * 1e3
-        best.mask = m
+        best.mask = m_sil
         best.flags = self._flags(best)
         if best.flags:
             best.message = "; ".join(flag_names(best.flags))
@@ -351,9 +379,7 @@ class HandFitter:
             m, sil = self._silhouette(d, mask)
         except SegmentationError as e:
             return FitResult.failed(FLAG_NO_HAND, f"no hand: {e}")
-        m = m & (d > 0)
-        if self.params.edge_fatten_px > 0:
-            m = m & ~fattened_edge(d, self.params.edge_fatten_px, self.params.edge_jump_mm)
+        m, _ = split_fattened(d, m & (d > 0), self.params)
         cloud = self._cloud(d, m, strided=mask is None)
         surf = HandSurface.from_angles(pose[6:], self.model)
         pts, nrm, _ = surf.sample(self.params.spacing_mm)

@@ -116,6 +116,19 @@ def register(sub) -> None:
         "each side (dbtools.annotate.calib_frames.held_glove); off: each frame's own reading",
     )
     p.add_argument(
+        "--edge-fatten-px",
+        default="0",
+        metavar="PX|auto",
+        help="the depth's edge fattening (px of the depth image; stereo matching bleeds a "
+        "nearer part's depth this far onto the farther surface beside it), taken out of the "
+        "hand's depth points and, over the background, out of its silhouette in the "
+        "calibration and the fits; auto: from the camera info the recording holds "
+        "(dbtools.annotate.sensor: 3 px at the matching resolution for a 7 x 7 census "
+        "window, 0 for a camera that is not stereo); 0 (the default): off. Not the default "
+        "yet: on its own it lets the fingers the stereo camera loses the tips of come out "
+        "short (README)",
+    )
+    p.add_argument(
         "--no-mcap",
         action="store_true",
         help="do not write SESSION/annotations.mcap (the annotations as Foxglove topics)",
@@ -168,7 +181,13 @@ def run(args) -> int:
         raise UserError(f"--glove-sigma-deg must be in 0..20, got {args.glove_sigma_deg}")
     if not 0 <= args.common_abd_deg <= 30:
         raise UserError(f"--common-abd-deg must be in 0..30, got {args.common_abd_deg}")
+    first = next(iter(reader.frames(color=False)), None)
+    if first is None:
+        raise DataError(f"{folder}: the session has no camera frames")
+    intr = first.intrinsics
+    fatten_px, fatten_why = _edge_fatten(args.edge_fatten_px, reader, intr)
     params = FitParams(
+        edge_fatten_px=fatten_px,
         refine=refine,
         refine_bound_deg=args.refine_bound_deg,
         max_residual_mm=args.max_residual_mm,
@@ -195,10 +214,7 @@ def run(args) -> int:
                 return
             yield fr
 
-    first = next(iter(reader.frames(color=False)), None)
-    if first is None:
-        raise DataError(f"{folder}: the session has no camera frames")
-    intr = first.intrinsics
+    print(f"  edge fattening {fatten_px:.2f} px ({fatten_why})", file=sys.stderr)
     calibration = None
     if args.calibrate != "off":
         bones = args.calibrate in ("auto", "bones")
@@ -213,6 +229,7 @@ def run(args) -> int:
             args.glove_sigma_deg if (args.calibrate_angles or bones) else 0.0,
             bones,
             args.glove_sigma_deg,
+            fatten_px,
         )
         if calibration is not None:
             model = calibration.model
@@ -248,6 +265,7 @@ def run(args) -> int:
         "smooth": args.smooth,
         "glove_average": args.glove_average,
         "glove_held_frames": n_held,
+        "edge_fatten": {"px": fatten_px, "from": fatten_why},
         "hand_scale": args.hand_scale,
         "hand_model": model.to_dict(),
         "calibration": None if calibration is None else calibration.to_dict(),
@@ -350,6 +368,7 @@ def _calibrate(
     glove_sigma_deg=0.0,
     per_bone=False,
     stated_sigma_deg=4.0,
+    edge_fatten_px=0.0,
 ):
     """The subject's hand from the session's open-hand (and, ``per_bone``, flexed) frames, or
     None when there are none.  Frames are chosen where the hand holds a posture, with the glove
@@ -360,6 +379,7 @@ def _calibrate(
     from dbtools import aligned as AL
     from dbtools.annotate.calib_frames import held_calibration_frames
     from dbtools.annotate.calibrate import calibrate_from_depth
+    from dbtools.annotate.fit import FitParams
 
     seqs = aligned["frame_seq"].to_numpy()
     usable = (flags & AL.EXCLUDE_FLAGS) == 0
@@ -381,9 +401,34 @@ def _calibrate(
     if not samples:
         return None
     cal = calibrate_from_depth(
-        intr, samples, model, glove_sigma_deg=glove_sigma_deg, per_bone=per_bone
+        intr,
+        samples,
+        model,
+        params=FitParams(edge_fatten_px=edge_fatten_px),
+        glove_sigma_deg=glove_sigma_deg,
+        per_bone=per_bone,
     )
     return cal if cal.frames else None
+
+
+def _edge_fatten(arg: str, reader, intr) -> tuple[float, str]:
+    """``--edge-fatten-px``: a number, or ``auto`` (from the recording's camera info)."""
+    from dbtools.annotate.sensor import sensor_edge_fatten
+
+    text = str(arg).strip().lower()
+    if text != "auto":
+        try:
+            px = float(text)
+        except ValueError:
+            raise UserError(f"--edge-fatten-px: {arg!r} is neither a number nor auto") from None
+        if not 0 <= px <= 20:
+            raise UserError(f"--edge-fatten-px must be in 0..20, got {px:g}")
+        return px, "given (--edge-fatten-px)"
+    info = reader.camera_info()
+    try:
+        return sensor_edge_fatten(info, intr.width, intr.fx)
+    except ValueError as e:
+        raise DataError(f"{reader.path}: {e}; pass --edge-fatten-px") from None
 
 
 def _truth_report(reader, rows, glove_angles):
