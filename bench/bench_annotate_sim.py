@@ -392,8 +392,9 @@ def main() -> int:
         choices=("sensor", "off"),
         default="off",
         help="the stereo depth's edge fattening, known from the sensor (what annotate "
-        "--edge-fatten-px auto reads from the camera info), is taken out of the hand's pixels "
-        "in the calibration and the fits (sensor), or not (off, annotate's default)",
+        "--edge-fatten-px auto reads from the camera info), is undone in the calibration and "
+        "the fits (sensor: the band gets the farther side's reading), or not (off, annotate's "
+        "default)",
     )
     ap.add_argument(
         "--oracle",

@@ -104,35 +104,29 @@ def test_the_band_the_simulator_makes_is_the_band_annotate_removes():
     assert (found & (plate > 0)).sum() <= 0.02 * plate.sum()
 
 
-def test_calibration_counts_the_band_as_background_not_hand():
-    # the calibration's silhouette and depth evidence leave out a frame's fattened band: a
-    # model part over the band on the background is outside the hand (distance > 0); the
-    # band's depth is not compared with the model's surface; a band over a farther part of
-    # the hand (a finger before the palm) stays hand
-    from dbtools.annotate.calibrate import CalibrationFrame, _frame_data
-    from dbtools.annotate.fit import FitParams, background_band, split_fattened
+def test_unfattened_gives_the_band_the_farther_sides_reading():
+    # a finger before the palm, read 3 px too wide by the matcher, and a finger at the palm's
+    # top edge before the wall: the band over the palm gets the palm's depth, the band over
+    # the wall the wall's; the true parts keep theirs; the fitter's depth does it only when
+    # told the band's width
+    from dbtools.annotate.fit import FitParams, HandFitter, unfattened
 
     h, w = 60, 80
     depth = np.full((h, w), 1700.0, np.float32)
     depth[10:50, 10:70] = 700.0  # the palm
-    depth[20:40, 30:50] = 650.0  # a finger before it, read 3 px too wide by the matcher
-    depth[5:10, 10:70] = 650.0  # a finger at the palm's top edge, before the background
+    depth[20:40, 30:50] = 650.0  # the finger before it, band included
+    depth[3:10, 10:70] = 650.0  # a finger along the palm's top edge, bands on both sides
     true = np.zeros((h, w), bool)
     true[23:37, 33:47] = True
-    inner = (depth == 650.0) & ~true
-    inner[:10] = False  # the band around the finger before the palm: over the hand
-    mask = (depth < 1000).astype(np.uint8)
-    band = fattened_edge(depth, 3, 25.0)
-    p = FitParams(edge_fatten_px=3)
-    m_pts, m_sil = split_fattened(depth, mask > 0, p)
-    assert (inner & band).sum() == inner.sum() and not m_pts[inner].any() and m_sil[inner].all()
-    bg = background_band(depth, band & (mask > 0), 3, mask > 0)
-    assert not bg[inner].any() and bg[5:8, 14:66].all()  # the top finger's band on the wall
-    pts = np.array([[0.0, 0.0, 650.0]] * 10)
-    for fattened, background, outside in ((None, None, False), (band, bg, True)):
-        f = CalibrationFrame(pts, np.eye(4), np.zeros(21), m_sil, 0, depth, fattened, background)
-        _pts, dt, _rw, _t, d_obs, valid = _frame_data(f, 250)
-        assert (dt[5:8, 14:66] > 0).all() == outside
-        assert (dt[inner] == 0).all()  # over the palm: still the hand
-        assert (valid[inner] == 0).all() == outside and (d_obs[inner] == 0).all() == outside
-        assert (dt[25:35, 35:45] == 0).all() and (valid[25:35, 35:45] == 1).all()
+    over_palm = (depth == 650.0) & ~true
+    over_palm[:10] = False
+    out = unfattened(depth, 3, 25.0)
+    assert (out[over_palm] == 700.0).all() and (out[true] == 650.0).all()
+    assert (out[3:6, 13:67] == 1700.0).all() and (out[6, 13:67] == 650.0).all()
+    assert (out[7:10, 13:67] == 700.0).all()
+    assert (out[12:18, 55:65] == 700.0).all() and (out[0:3] == 1700.0).all()
+    intr = Intrinsics.default(w, h)
+    raw = depth.astype(np.uint16)  # what a camera records: uint16 mm
+    assert (HandFitter(intr, params=FitParams()).depth_mm(raw) == depth).all()
+    got = HandFitter(intr, params=FitParams(edge_fatten_px=3)).depth_mm(raw)
+    assert (got == out).all()

@@ -105,12 +105,6 @@ class CalibrationFrame:
     index: int = -1
     #: (H, W) depth in mm (0 = no reading): the model's visible surface is checked against it
     depth: np.ndarray | None = None
-    #: (H, W) bool: pixels of the depth's edge fattening (``fit.fattened_edge``: a nearer
-    #: part's depth bled onto the farther surface beside it): no evidence of the depth
-    fattened: np.ndarray | None = None
-    #: (H, W) bool: the part of ``fattened`` over the background (``fit.background_band``):
-    #: not hand, a model part over it is outside
-    background: np.ndarray | None = None
 
 
 @dataclass
@@ -282,15 +276,11 @@ def _frame_data(f: CalibrationFrame, max_points: int):
         zmax = float(np.percentile(pts[:, 2], 99)) + 40.0
         grown = cv2.dilate(closed, np.ones((5, 5), np.uint8)) > 0
         closed = (grown & (f.depth > 0) & (f.depth <= zmax)).astype(np.uint8)
-    if f.background is not None:
-        closed[np.asarray(f.background, bool)] = 0
     dt = cv2.distanceTransform(1 - unknown_or(closed, f.depth), cv2.DIST_L2, 3)
     depth, valid = None, None
     if f.depth is not None:
         # the observed hand's depth only (other surfaces count as no reading), and where it is
         hand = (closed > 0) & (f.depth > 0)
-        if f.fattened is not None:
-            hand &= ~np.asarray(f.fattened, bool)
         valid = hand.astype(np.float64)
         depth = np.where(hand, f.depth, 0.0).astype(np.float64)
     rw = Rotation.from_matrix(f.wrist[:3, :3])
@@ -521,10 +511,10 @@ def calibrate_from_depth(
     error; every frame's joint angles are refined with the reading as their prior
     (``calibrate_hand``'s ``angle_sigma``).  ``per_bone``: every bone's length (use flexed
     frames too, ``calibration_frames``).  ``params.edge_fatten_px`` > 0 (the stereo depth's
-    band, ``dbtools.annotate.sensor``): those pixels are taken out of the hand and count as
-    background in every term.
+    band, ``dbtools.annotate.sensor``): every frame's depth has the band given back the
+    farther side's reading (``fit.unfattened``), in the wrist fits and every term here.
     """
-    from dbtools.annotate.fit import HandFitter, fattened_edge
+    from dbtools.annotate.fit import HandFitter
     from dbtools.fk import wrist_matrix
 
     model = base
@@ -538,18 +528,10 @@ def calibrate_from_depth(
             if not res.ok or res.mask is None:
                 continue
             w = wrist_matrix(res.pose)
-            d = fitter.depth_mm(depth)
-            # the stereo band: no depth evidence; where over the background, not hand either
-            # (res.mask, the fit's silhouette, already leaves that part out)
-            p = fitter.params
-            band = bg = None
-            if p.edge_fatten_px > 0:
-                band = fattened_edge(d, p.edge_fatten_px, p.edge_jump_mm)
-                bg = band & ~(np.asarray(res.mask) > 0)
-            cloud = fitter.cloud_of(d, res.mask if band is None else (res.mask > 0) & ~band)
+            d = fitter.depth_mm(depth)  # with the stereo band undone, as the fit saw it
+            cloud = fitter.cloud_of(d, res.mask)
             cloud = cloud[fitter.select(cloud, w)]
-            ang = np.asarray(ang, float)
-            frames.append(CalibrationFrame(cloud, w, ang, res.mask, int(i), d, band, bg))
+            frames.append(CalibrationFrame(cloud, w, np.asarray(ang, float), res.mask, int(i), d))
         if not frames:
             break
         cal = calibrate_hand(

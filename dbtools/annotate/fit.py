@@ -96,50 +96,42 @@ def _as_mm(depth: np.ndarray, depth_scale_mm: float | None) -> np.ndarray:
     return out
 
 
+def _far_side(d: np.ndarray, fatten_px: float, jump_mm: float):
+    """``(band, far)``: the pixels within ``fatten_px`` of a surface more than ``jump_mm``
+    farther, and the deepest reading within that radius; ``(None, None)`` below 1 px."""
+    r = int(round(fatten_px))
+    if r < 1:
+        return None, None
+    d = np.asarray(d, dtype=np.float32)
+    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    far = cv2.dilate(d, k)
+    return (d > 0) & (far > d + np.float32(jump_mm)), far
+
+
 def fattened_edge(d: np.ndarray, fatten_px: float, jump_mm: float) -> np.ndarray:
     """Pixels (H, W) bool within ``fatten_px`` of a surface more than ``jump_mm`` farther.
 
     A stereo camera's matching window straddling a depth edge matches the nearer
     surface, so the nearer side bleeds about half the window into the farther side:
-    these pixels carry the hand's depth where the background is.  Dropping them from
-    the hand undoes that (the hand's own edge pixels see only fattened, near pixels
-    within the radius and stay).  A missing reading is not a farther surface: the band
-    on the hand's left, which borders the occlusion shadow, stays (filling the shadow with
-    the reading left of it, as a rectified pair would explain it, also takes lost
-    fingertips for shadow and shortened the simulated subjects' fingers)."""
-    r = int(round(fatten_px))
-    if r < 1:
-        return np.zeros(d.shape, bool)
-    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-    far = cv2.dilate(d.astype(np.float32), k)
-    return (d > 0) & (far > d + np.float32(jump_mm))
+    these pixels carry the hand's depth where the background is (the hand's own edge
+    pixels see only fattened, near pixels within the radius and are not found).  A
+    missing reading is not a farther surface, so the band on the hand's left, which
+    borders the occlusion shadow, is not found either: filling the shadow with the reading
+    left of it, as a rectified pair would explain it, also takes lost fingertips for
+    shadow (it shortened a simulated subject's little finger by 2 mm)."""
+    band, _ = _far_side(d, fatten_px, jump_mm)
+    return np.zeros(np.shape(d), bool) if band is None else band
 
 
-def background_band(
-    d: np.ndarray, band: np.ndarray, fatten_px: float, hand: np.ndarray
-) -> np.ndarray:
-    """The part of a fattened ``band`` (``fattened_edge``) bled onto a surface beyond the
-    ``hand`` (H, W bool: the hand's pixels; beyond = deeper than 40 mm past its 99th depth
-    percentile): the background, where a model part is outside the hand.  The rest of the
-    band borders a farther part of the hand itself (a finger before the palm) and is still
-    hand, though not evidence of its depth."""
-    r = int(round(fatten_px))
-    z = d[hand & (d > 0)]
-    if r < 1 or not band.any() or not len(z):
-        return np.zeros(d.shape, bool)
-    z_max = np.float32(np.percentile(z, 99) + 40.0)
-    k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-    return band & (cv2.dilate(d.astype(np.float32), k) > z_max)
-
-
-def split_fattened(d: np.ndarray, m: np.ndarray, p) -> tuple[np.ndarray, np.ndarray]:
-    """``(points' mask, silhouette)`` of a hand mask ``m`` on depth ``d`` with ``FitParams``
-    ``p``: the depth points leave out the whole fattened band, the silhouette only the band
-    over the background (``background_band``)."""
-    if p.edge_fatten_px <= 0:
-        return m, m
-    band = fattened_edge(d, p.edge_fatten_px, p.edge_jump_mm) & m
-    return m & ~band, m & ~background_band(d, band, p.edge_fatten_px, m)
+def unfattened(d: np.ndarray, fatten_px: float, jump_mm: float) -> np.ndarray:
+    """``d`` (H, W) mm with the fattened band (``fattened_edge``) given back the farther
+    side's reading (the deepest within ``fatten_px``): what the camera would have read there
+    without the matcher's bleeding.  Over the background that takes the band out of the hand
+    (a model part there is outside it, in front of free space); over a farther part of the
+    hand (a finger before the palm) it gives the band that part's depth, where the nearer
+    finger's surface is not."""
+    band, far = _far_side(d, fatten_px, jump_mm)
+    return d if band is None else np.where(band, far, np.asarray(d, dtype=np.float32))
 
 
 def _reproducible(wrist: np.ndarray) -> np.ndarray:
@@ -297,7 +289,7 @@ class HandFitter:
         ang = np.asarray(angles, dtype=np.float64)
         if ang.shape != (N_ANGLES,) or not np.all(np.isfinite(ang)):
             return FitResult.failed(FLAG_NO_ANGLES, "no finite joint angles for this frame")
-        d = _as_mm(depth, self.depth_scale_mm)
+        d = self.depth_mm(depth)
         if d.shape != (intr.height, intr.width):
             raise ValueError(
                 f"depth is {d.shape[1]}x{d.shape[0]} but the intrinsics are "
@@ -307,7 +299,7 @@ class HandFitter:
             m, sil = self._silhouette(d, mask)
         except SegmentationError as e:
             return FitResult.failed(FLAG_NO_HAND, f"no hand: {e}")
-        m, m_sil = split_fattened(d, m & (d > 0), p)
+        m = m & (d > 0)
         cloud = self._cloud(d, m, strided=mask is None)
         tm["segment"] = (time.perf_counter() - t0) * 1e3
         if len(cloud) < p.min_points:
@@ -337,7 +329,7 @@ class HandFitter:
             pose = refine_angles(
                 best.pose,
                 cloud[sel],
-                m_sil,
+                m,
                 intr,
                 self.model,
                 p.refine,
@@ -360,7 +352,7 @@ class HandFitter:
             if rank(r, ref) >= rank(best, ref, -0.02) and not (r.flags & ~best.flags):
                 best = r
             tm["refine"] = (time.perf_counter() - t2) * 1e3
-        best.mask = m_sil
+        best.mask = m
         best.flags = self._flags(best)
         if best.flags:
             best.message = "; ".join(flag_names(best.flags))
@@ -373,13 +365,13 @@ class HandFitter:
     ) -> FitResult:
         """Score and flag a given pose (27,) on a frame without fitting it (checks annotations,
         e.g. a pose from another tool).  Same scores and flags as ``fit``'s result."""
-        d = _as_mm(depth, self.depth_scale_mm)
+        d = self.depth_mm(depth)
         pose = np.asarray(pose, dtype=np.float64)
         try:
             m, sil = self._silhouette(d, mask)
         except SegmentationError as e:
             return FitResult.failed(FLAG_NO_HAND, f"no hand: {e}")
-        m, _ = split_fattened(d, m & (d > 0), self.params)
+        m = m & (d > 0)
         cloud = self._cloud(d, m, strided=mask is None)
         surf = HandSurface.from_angles(pose[6:], self.model)
         pts, nrm, _ = surf.sample(self.params.spacing_mm)
@@ -473,8 +465,11 @@ class HandFitter:
         return pick
 
     def depth_mm(self, depth: np.ndarray) -> np.ndarray:
-        """The depth image as float32 mm (0 = no reading)."""
-        return _as_mm(depth, self.depth_scale_mm)
+        """The depth image as float32 mm (0 = no reading), with a stereo camera's fattened band
+        given back the farther side's reading (``unfattened``, ``FitParams.edge_fatten_px``)."""
+        d = _as_mm(depth, self.depth_scale_mm)
+        p = self.params
+        return unfattened(d, p.edge_fatten_px, p.edge_jump_mm) if p.edge_fatten_px > 0 else d
 
     def cloud_of(self, d: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """The hand's points (N, 3) mm of a mask (as ``fit`` thins them) on mm depth ``d``."""

@@ -120,13 +120,11 @@ def register(sub) -> None:
         default="0",
         metavar="PX|auto",
         help="the depth's edge fattening (px of the depth image; stereo matching bleeds a "
-        "nearer part's depth this far onto the farther surface beside it), taken out of the "
-        "hand's depth points and, over the background, out of its silhouette in the "
-        "calibration and the fits; auto: from the camera info the recording holds "
-        "(dbtools.annotate.sensor: 3 px at the matching resolution for a 7 x 7 census "
-        "window, 0 for a camera that is not stereo); 0 (the default): off. Not the default "
-        "yet: on its own it lets the fingers the stereo camera loses the tips of come out "
-        "short (README)",
+        "nearer part's depth this far onto the farther surface beside it): the calibration "
+        "and the fits give that band the farther side's reading first; auto: from the camera "
+        "info the recording holds (dbtools.annotate.sensor: 3 px at the matching resolution "
+        "for a 7 x 7 census window, 0 for a camera that is not stereo); 0 (the default): off "
+        "(measured in the README)",
     )
     p.add_argument(
         "--no-mcap",
