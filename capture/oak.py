@@ -75,7 +75,7 @@ def intrinsics_from_calibration(calib, socket, width: int, height: int) -> Intri
 
 #: the stereo matcher's census window, set explicitly (the preset's AUTO picks by resolution):
 #: the edge fattening it causes, about half its width at the mono resolution, is what
-#: annotate takes out of the hand (``stereo_info``, ``dbtools.annotate.sensor``)
+#: annotate can undo (``stereo_info``, ``dbtools.annotate.sensor``)
 CENSUS_KERNEL = (7, 7)
 
 

@@ -115,10 +115,6 @@ class FitParams:
     #: weight of the visible-surface-against-depth term of the refinement (0: off; 0.5 helps
     #: on simulated depth but upsets the track on the SR305 open-palm frames)
     refine_surface_weight: float = 0.0
-    #: the depth sensor's edge fattening (px of the depth image; stereo block matching bleeds
-    #: the nearer side about half its window into the farther one, 0 for time-of-flight and
-    #: structured light): hand pixels this close to a surface ``edge_jump_mm`` farther are
-    #: dropped (``fit.fattened_edge``)
     #: the refinement's surface term leaves out model parts hidden by another part of the
     #: model (a fist's fingers under the palm): they carry no depth evidence
     refine_self_occlusion: bool = False
@@ -126,6 +122,10 @@ class FitParams:
     #: about the palm normal, each refitted; 0 = off
     polish_mm: float = 0.0
     polish_deg: float = 20.0
+    #: the depth sensor's edge fattening (px of the depth image; stereo block matching bleeds
+    #: the nearer side about half its window into the farther one, 0 for time-of-flight and
+    #: structured light; ``dbtools.annotate.sensor``): pixels this close to a surface
+    #: ``edge_jump_mm`` farther get that surface's reading before the fit (``fit.unfattened``)
     edge_fatten_px: float = 0.0
     edge_jump_mm: float = 25.0
 

@@ -3,9 +3,9 @@
 Stereo block matching bleeds the nearer side of a depth edge about half its matching
 window into the farther side: next to the hand's outline, pixels where the background is
 read the hand's depth.  A model fitted to them grows by that band (a fingertip by 4 mm at
-650 mm).  Knowing the band's width, the calibration and the fits take those pixels out of
-the hand and count the background there (``fit.fattened_edge``).  Time-of-flight and
-structured-light cameras (an SR305) have no such band.
+650 mm).  Knowing the band's width, the calibration and the fits give those pixels the
+farther side's reading first (``fit.unfattened``; ``handdb annotate --edge-fatten-px``).
+Time-of-flight and structured-light cameras (an SR305) have no such band.
 
 The width is a property of the matcher, written by the capture daemon into the camera's
 info (``SessionReader.camera_info``; strings):

@@ -421,7 +421,7 @@ def _edge_fatten(arg: str, reader, intr) -> tuple[float, str]:
             raise UserError(f"--edge-fatten-px: {arg!r} is neither a number nor auto") from None
         if not 0 <= px <= 20:
             raise UserError(f"--edge-fatten-px must be in 0..20, got {px:g}")
-        return px, "given (--edge-fatten-px)"
+        return px, "given (--edge-fatten-px)" if px else "off (--edge-fatten-px 0)"
     info = reader.camera_info()
     try:
         return sensor_edge_fatten(info, intr.width, intr.fx)
