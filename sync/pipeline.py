@@ -483,9 +483,12 @@ def _lowpass(t_ns: np.ndarray, x: np.ndarray, sigma_ns: float, max_gap_ns: float
             sx[i] += w[col] * x[j]
             stx[i] += (w * u)[col] * x[j]
     det = s0 * s2 - s1 * s1
-    ok = det > 1e-9 * s0 * s0  # a lone sample (or one neighbour) keeps the weighted mean
+    # a lone sample, or samples sharing one stamp, keep the weighted mean (no slope to fit);
+    # with one neighbour the line through the two gives the sample back
+    ok = det > 1e-9 * s0 * s0
     out = sx / s0[col]
-    out[ok] = ((s2[col] * sx - s1[col] * stx) / det[col])[ok]
+    with np.errstate(divide="ignore", invalid="ignore"):  # det 0 where not ok: masked out
+        out[ok] = ((s2[col] * sx - s1[col] * stx) / det[col])[ok]
     return out
 
 
