@@ -18,6 +18,24 @@ from sync.streams import CameraStream
 FAST_CAM = SimCamera(width=160, height=120)
 
 
+def four_gesture_motion(seed: int = 2):
+    """A ``capture.sim_motion`` motion of four fist-open-fist gestures 2.5 s apart (11 s, all
+    of them inside the opening gesture's search window of 0-12 s)."""
+    from capture.sim_motion import Keyframe, render_keyframes
+    from dbtools.refposes import reference_angles
+
+    fist, open_ = reference_angles("fist"), reference_angles("open")
+    return render_keyframes(
+        [Keyframe(0.0, fist, "init_fist1", hold=0.8)]
+        + [
+            Keyframe(0.8 + 2.5 * k + d, a, lab, hold=0.8)
+            for k in range(4)
+            for d, a, lab in ((0.45, open_, "init_open"), (1.7, fist, "init_fist2"))
+        ],
+        seed=seed,
+    )
+
+
 def camera_scale(s: np.ndarray) -> np.ndarray:
     """Raw hull deficit of a hand of openness ``s``: 0.1 (fist) .. 0.45 (open), convex curve."""
     return 0.1 + 0.35 * np.clip(s, 0.0, 1.3) ** 1.6

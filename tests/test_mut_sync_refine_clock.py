@@ -7,9 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _sync_synth import synthetic_streams
+from _sync_synth import four_gesture_motion, synthetic_streams
 
-from capture.sim_motion import Keyframe, render_keyframes
 from dbtools.refposes import reference_angles
 from sync.openness import glove_openness
 from sync.pipeline import sync_streams
@@ -23,15 +22,7 @@ FIST, OPEN = reference_angles("fist"), reference_angles("open")
 @pytest.fixture(scope="module")
 def session():
     """(camera times, camera openness, glove times, glove openness, coarse clock, map, truth)."""
-    motion = render_keyframes(
-        [Keyframe(0.0, FIST, "init_fist1", hold=0.8)]
-        + [
-            Keyframe(0.8 + 2.5 * k + d, a, lab, hold=0.8)
-            for k in range(4)
-            for d, a, lab in ((0.45, OPEN, "init_open"), (1.7, FIST, "init_fist2"))
-        ],
-        seed=2,
-    )
+    motion = four_gesture_motion()
     cam, glove, truth = synthetic_streams(motion, SimGlove(offset_ms=15.0, drift_ppm=40.0))
     r = sync_streams(cam, glove, SyncParams(whole_session=False))
     go = glove_openness(glove.angles)

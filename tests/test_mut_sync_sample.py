@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _sync_synth import synthetic_streams
+from _sync_synth import four_gesture_motion, synthetic_streams
 from test_mut_sync_more import _two_gestures
 
-from capture.sim_motion import Keyframe, Motion, render_keyframes
+from capture.sim_motion import Motion
 from dbtools.handmodel import N_ANGLES, N_POSE, N_WRIST
-from dbtools.refposes import reference_angles
 from sync.clockfit import fit_offset
 from sync.openness import camera_channels, camera_features, glove_openness
 from sync.pipeline import sync_streams
@@ -89,25 +88,10 @@ def test_camera_stream_messages():
     assert len(CameraStream(t, seq, openness=np.zeros(4), hull_area=np.ones(4)).hull_area) == 4
 
 
-def _four_motion():
-    """Four fist-open-fist gestures 2.5 s apart (11 s, all of them inside the opening
-    gesture's search window of 0-12 s)."""
-    fist, open_ = reference_angles("fist"), reference_angles("open")
-    return render_keyframes(
-        [Keyframe(0.0, fist, "init_fist1", hold=0.8)]
-        + [
-            Keyframe(0.8 + 2.5 * k + d, a, lab, hold=0.8)
-            for k in range(4)
-            for d, a, lab in ((0.45, open_, "init_open"), (1.7, fist, "init_fist2"))
-        ],
-        seed=2,
-    )
-
-
 @pytest.fixture(scope="module")
 def four_gestures():
-    """Camera and glove streams of ``_four_motion``, with the truth."""
-    return synthetic_streams(_four_motion(), SimGlove(offset_ms=15.0, drift_ppm=40.0))
+    """Camera and glove streams of ``four_gesture_motion``, with the truth."""
+    return synthetic_streams(four_gesture_motion(), SimGlove(offset_ms=15.0, drift_ppm=40.0))
 
 
 def test_opening_gesture_is_the_first_in_its_window(four_gestures):
@@ -171,7 +155,7 @@ def test_glove_band_limit_reaches_the_first_channel():
     """With glove angle noise, low-passing the glove (``glove_lowpass``) changes the timing of
     the hull-deficit channel's events, not only the hull-area channel's."""
     cam, glove, _ = synthetic_streams(
-        _four_motion(), SimGlove(offset_ms=15.0, drift_ppm=40.0, angle_noise_deg=0.5)
+        four_gesture_motion(), SimGlove(offset_ms=15.0, drift_ppm=40.0, angle_noise_deg=0.5)
     )
 
     def deficit_offsets(lowpass):

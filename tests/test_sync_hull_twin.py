@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _sync_synth import synthetic_streams
+from _sync_synth import four_gesture_motion, synthetic_streams
 
 from capture.sim_motion import FOREARM_DIR, NEUTRAL, WRIST_POS_MM, Keyframe, render_keyframes
 from capture.sim_render import SensorNoise, SimRenderer
@@ -88,15 +88,7 @@ def test_glove_hull_predicts_the_rendered_hull_off_the_fist_open_path():
 def test_refine_clock_times_against_the_timing_signal():
     """Windows come from ``glove_open``, the timing from ``glove_timing``: a timing signal that
     runs 6 ms early moves every event's offset by 6 ms and leaves the transitions found alone."""
-    motion = render_keyframes(
-        [Keyframe(0.0, FIST, "init_fist1", hold=0.8)]
-        + [
-            Keyframe(0.8 + 2.5 * k + d, a, lab, hold=0.8)
-            for k in range(4)
-            for d, a, lab in ((0.45, OPEN, "init_open"), (1.7, FIST, "init_fist2"))
-        ],
-        seed=2,
-    )
+    motion = four_gesture_motion()
     cam, glove, truth = synthetic_streams(motion, SimGlove(offset_ms=15.0, drift_ppm=40.0))
     r = sync_streams(cam, glove, SyncParams(whole_session=False))
     go = glove_openness(glove.angles)
