@@ -193,7 +193,8 @@ def _plot_residual(ax, result: SyncResult) -> None:
     ax.set_title(title + " (squares: gesture edges)", fontsize=9)
     ax.set_xlabel("time from first frame (s)")
     ax.set_ylabel("offset - fitted clock (ms)")
-    ax.legend(fontsize=7, loc="upper right")
+    if ax.get_legend_handles_labels()[0]:  # no whole-session fit and no band: nothing to name
+        ax.legend(fontsize=7, loc="upper right")
 
 
 def plot_sync(
