@@ -5,6 +5,7 @@ shifts in test_sync_signal_se.py)."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from sync.clockfit import OpennessMap
 from sync.refine import _timing_se
@@ -62,3 +63,30 @@ def test_a_span_starting_at_the_glove_series_start_still_has_an_error():
     se = _timing_se(tc, co, tg, go, (tc[0], tc[-1]), 0.0, 0.0, H, None)
     ref = _timing_se(tc[1:], co[1:], tg, go, (tc[1], tc[-1]), 0.0, 0.0, H, None)
     assert np.isfinite(se) and se == ref
+
+
+def test_known_answer_of_the_docstring_formula():
+    # a quadratic glove openness sampled every 1 ms and frames on whole milliseconds: the
+    # interpolation and the +-DQ central difference are exact, so the error is the docstring's
+    # s / sqrt(sum (dp/dt - mean)^2) with s on n - 3 degrees of freedom, computed here with
+    # np.polyfit and the quadratic's own derivative
+    tg = np.arange(0.0, 3e9 + 1, 1e6)
+    u = tg / 3e9
+    go = 0.1 + 0.8 * u * u
+    tc = 1e9 + np.arange(24) * 33e6
+    uc = tc / 3e9
+    g = 0.1 + 0.8 * uc * uc
+    c = 0.7 * g + 0.05 + 0.01 * np.random.default_rng(3).standard_normal(len(tc))
+    got = _timing_se(tc, c, tg, go, (tc[0], tc[-1]), 0.0, 0.0, H, None)
+    gain, level = np.polyfit(g, c, 1)
+    res = c - (gain * g + level)
+    slope = gain * 1.6 * uc / 3e9  # d prediction / d shift, per ns
+    want = np.sqrt(np.sum(res**2) / (len(tc) - 3) / np.sum((slope - slope.mean()) ** 2))
+    assert got == pytest.approx(want, rel=1e-6)
+
+
+def test_a_glove_that_does_not_move_gives_no_error():
+    tg = np.arange(0.0, 3e9 + 1, 10e6)
+    tc = 1e9 + np.arange(24) * 33e6
+    c = 0.5 + 0.01 * np.random.default_rng(4).standard_normal(len(tc))
+    assert np.isnan(_timing_se(tc, c, tg, np.full(len(tg), 0.4), (tc[0], tc[-1]), 0, 0, H, None))
