@@ -271,11 +271,13 @@ def event_offsets(
         gq = interp_nan(tg, go, q)
         level = float(np.sqrt(np.nanmean((co[sel] - h(gq)) ** 2)))
         edge = _direction(tg, go, w0, w1)
-        se = se_of((c0, c1), pk.offset_ns, hmap)
-        events.append(TimingEvent(centre, pk.offset_ns, pk.r, change, level, edge=edge, se_ns=se))
+        events.append(TimingEvent(centre, pk.offset_ns, pk.r, change, level, edge=edge))
         spans.append(((c0, c1), i))
     if params.own_map:
         _time_gestures(events, spans, timed, params, se_of)
+    for ev, (span, _i) in zip(events, spans, strict=True):
+        if ev.group is None:  # a gesture's edges got theirs with the gesture's own map
+            ev.se_ns = se_of(span, ev.offset_ns, hmap)
     return events
 
 
